@@ -1,0 +1,244 @@
+"""Robot description: loading and validating the robot YAML file.
+
+The schema is the one in INTERFACE.md (``robot``, ``platform``,
+``cable_properties``, ``cables``). Every error names the file and the key, so
+a lab editing its own robot file is told exactly what to fix.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+GRAVITY = 9.81  # m/s^2, the paper's g (eq. 10)
+
+_ROBOTS_DIR = Path(__file__).resolve().parent / "robots"
+
+_TOP_KEYS = {"robot", "platform", "cable_properties", "cables"}
+_ROBOT_KEYS = {"name", "base_frame", "platform_frame"}
+_PLATFORM_KEYS = {"mass", "center_of_mass", "characteristic_length"}
+_CABLE_PROPERTY_KEYS = {"elastic_modulus", "diameter", "tension_min", "tension_max"}
+_CABLE_KEYS = {"name", "joint", "exit_point", "anchor_point", "length_offset",
+               "length_per_unit"} | _CABLE_PROPERTY_KEYS
+
+
+class RobotFileError(ValueError):
+    """A robot description file that cannot be used; the message names file and key."""
+
+
+@dataclass(frozen=True, eq=False)
+class Robot:
+    """A suspended CDPR with m elastic cables.
+
+    Attributes
+    ----------
+    exit_points : array, shape (m, 3)
+        Cable exit points a_i, base frame, m.
+    anchor_points : array, shape (m, 3)
+        Cable anchor points b_i, platform frame (relative to P), m.
+    elastic_modulus, diameter : array, shape (m,)
+        E_0 in Pa and d_0 in m of each cable.
+    tension_min, tension_max : array, shape (m,)
+        Admissible tension range, N.
+    length_offset, length_per_unit : array, shape (m,)
+        Encoder model: undeformed length = length_offset + length_per_unit * position.
+    characteristic_length : float
+        r (m) homogenizing torques and the loss (eq. 5, eq. 10).
+    """
+
+    name: str
+    base_frame: str
+    platform_frame: str
+    mass: float
+    center_of_mass: np.ndarray
+    cable_names: tuple[str, ...]
+    joint_names: tuple[str, ...]
+    exit_points: np.ndarray
+    anchor_points: np.ndarray
+    elastic_modulus: np.ndarray
+    diameter: np.ndarray
+    tension_min: np.ndarray
+    tension_max: np.ndarray
+    length_offset: np.ndarray
+    length_per_unit: np.ndarray
+    characteristic_length: float
+    gravity: float = GRAVITY
+    source: str = field(default="<memory>")
+
+    @property
+    def num_cables(self) -> int:
+        return len(self.cable_names)
+
+    @property
+    def axial_stiffness(self) -> np.ndarray:
+        """E_0 A_0 of each cable, N, shape (m,)."""
+        return self.elastic_modulus * (math.pi * self.diameter**2 / 4.0)
+
+    @property
+    def weight(self) -> float:
+        """m_E g, N: the force scale of the homogenized loss (eq. 10)."""
+        return self.mass * self.gravity
+
+    def undeformed_lengths_from_positions(self, positions: np.ndarray) -> np.ndarray:
+        """Encoder positions (m,) -> undeformed lengths l_a (m,), m."""
+        return self.length_offset + self.length_per_unit * np.asarray(positions, dtype=float)
+
+    def positions_from_undeformed_lengths(self, lengths: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`undeformed_lengths_from_positions`."""
+        return (np.asarray(lengths, dtype=float) - self.length_offset) / self.length_per_unit
+
+
+def packaged_robot_path(name: str = "craft_like_4c") -> Path:
+    """Path of a robot file shipped with the package (``craft_like_4c``, ``asymmetric_3c``)."""
+    path = _ROBOTS_DIR / f"{name}.yaml"
+    if not path.is_file():
+        available = sorted(p.stem for p in _ROBOTS_DIR.glob("*.yaml"))
+        raise RobotFileError(f"no packaged robot {name!r}; available: {', '.join(available)}")
+    return path
+
+
+def load_robot(path: str | Path) -> Robot:
+    """Load and validate a robot description file (schema in INTERFACE.md)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise RobotFileError(f"{path}: cannot read robot file ({exc.strerror or exc})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise RobotFileError(f"{path}: not valid YAML ({exc})") from None
+    return robot_from_dict(data, source=str(path))
+
+
+def robot_from_dict(data: Any, source: str = "<memory>") -> Robot:
+    """Validate a parsed robot description (see :func:`load_robot`)."""
+    where = source
+
+    def fail(key: str, why: str) -> RobotFileError:
+        return RobotFileError(f"{where}: {key}: {why}")
+
+    def mapping(value: Any, key: str, allowed: set[str]) -> dict:
+        if not isinstance(value, dict):
+            raise fail(key, "must be a mapping")
+        for k in value:
+            if k not in allowed:
+                raise fail(f"{key}.{k}" if key else str(k),
+                           f"unknown key (allowed: {', '.join(sorted(allowed))})")
+        return value
+
+    def required(d: dict, key: str, prefix: str) -> Any:
+        if key not in d:
+            raise fail(f"{prefix}.{key}" if prefix else key, "missing required key")
+        return d[key]
+
+    def number(value: Any, key: str, positive: bool = False) -> float:
+        if isinstance(value, str):
+            # PyYAML follows YAML 1.1, where `45.0e9` (no exponent sign) is a
+            # string; INTERFACE.md writes it that way, so accept it as a number.
+            try:
+                value = float(value)
+            except ValueError:
+                raise fail(key, f"must be a number, got {value!r}") from None
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise fail(key, f"must be a number, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise fail(key, "must be finite")
+        if positive and value <= 0.0:
+            raise fail(key, f"must be > 0, got {value}")
+        return value
+
+    def vector3(value: Any, key: str) -> np.ndarray:
+        if not isinstance(value, (list, tuple)) or len(value) != 3:
+            raise fail(key, f"must be a list of 3 numbers, got {value!r}")
+        return np.array([number(v, key) for v in value])
+
+    def text(value: Any, key: str) -> str:
+        if not isinstance(value, str) or not value:
+            raise fail(key, f"must be a non-empty string, got {value!r}")
+        return value
+
+    if data is None:
+        raise RobotFileError(f"{where}: empty robot file")
+    top = mapping(data, "", _TOP_KEYS)
+    rob = mapping(required(top, "robot", ""), "robot", _ROBOT_KEYS)
+    plat = mapping(required(top, "platform", ""), "platform", _PLATFORM_KEYS)
+    shared = mapping(required(top, "cable_properties", ""), "cable_properties", _CABLE_PROPERTY_KEYS)
+    cables = required(top, "cables", "")
+    if not isinstance(cables, list) or not cables:
+        raise fail("cables", "must be a non-empty list (m >= 1)")
+
+    name = text(required(rob, "name", "robot"), "robot.name")
+    base_frame = text(required(rob, "base_frame", "robot"), "robot.base_frame")
+    platform_frame = text(required(rob, "platform_frame", "robot"), "robot.platform_frame")
+    mass = number(required(plat, "mass", "platform"), "platform.mass", positive=True)
+    com = vector3(plat.get("center_of_mass", [0.0, 0.0, 0.0]), "platform.center_of_mass")
+    for k in _CABLE_PROPERTY_KEYS:
+        if k in shared:
+            number(shared[k], f"cable_properties.{k}")
+
+    names, joints, exits, anchors = [], [], [], []
+    props = {k: [] for k in ("elastic_modulus", "diameter", "tension_min", "tension_max",
+                             "length_offset", "length_per_unit")}
+    for i, cable in enumerate(cables):
+        prefix = f"cables[{i}]"
+        cable = mapping(cable, prefix, _CABLE_KEYS)
+        names.append(text(required(cable, "name", prefix), f"{prefix}.name"))
+        prefix = f"cables[{i}] ({names[-1]})"
+        joints.append(text(required(cable, "joint", prefix), f"{prefix}.joint"))
+        exits.append(vector3(required(cable, "exit_point", prefix), f"{prefix}.exit_point"))
+        anchors.append(vector3(required(cable, "anchor_point", prefix), f"{prefix}.anchor_point"))
+        for k in ("elastic_modulus", "diameter", "tension_min", "tension_max"):
+            if k in cable:
+                value = cable[k]
+            elif k in shared:
+                value = shared[k]
+            else:
+                raise fail(f"{prefix}.{k}", "missing required key (set it in cable_properties or on the cable)")
+            props[k].append(number(value, f"{prefix}.{k}", positive=k != "tension_min"))
+        props["length_offset"].append(number(cable.get("length_offset", 0.0), f"{prefix}.length_offset"))
+        lpu = number(cable.get("length_per_unit", 1.0), f"{prefix}.length_per_unit")
+        if lpu == 0.0:
+            raise fail(f"{prefix}.length_per_unit", "must be non-zero")
+        props["length_per_unit"].append(lpu)
+        if props["tension_min"][-1] < 0 or props["tension_min"][-1] >= props["tension_max"][-1]:
+            raise fail(f"{prefix}.tension_min", "must satisfy 0 <= tension_min < tension_max")
+
+    for label, values in (("name", names), ("joint", joints)):
+        seen = set()
+        for i, v in enumerate(values):
+            if v in seen:
+                raise fail(f"cables[{i}].{label}", f"duplicate {label} {v!r}")
+            seen.add(v)
+
+    anchors_arr = np.array(anchors)
+    if "characteristic_length" in plat:
+        r = number(plat["characteristic_length"], "platform.characteristic_length", positive=True)
+    else:
+        # eq. 5: r^2 = (1/m) sum ||b_i||^2
+        r = float(np.sqrt(np.mean(np.sum(anchors_arr**2, axis=1))))
+        if r <= 0.0:
+            raise fail("platform.characteristic_length",
+                       "all anchor points are at P, so r cannot be derived: set it")
+
+    def arr(v):
+        a = np.array(v, dtype=float)
+        a.setflags(write=False)
+        return a
+
+    exits_arr = np.array(exits)
+    for a in (exits_arr, anchors_arr, com):
+        a.setflags(write=False)
+    return Robot(name=name, base_frame=base_frame, platform_frame=platform_frame, mass=mass,
+                 center_of_mass=com, cable_names=tuple(names), joint_names=tuple(joints),
+                 exit_points=exits_arr, anchor_points=anchors_arr,
+                 elastic_modulus=arr(props["elastic_modulus"]), diameter=arr(props["diameter"]),
+                 tension_min=arr(props["tension_min"]), tension_max=arr(props["tension_max"]),
+                 length_offset=arr(props["length_offset"]),
+                 length_per_unit=arr(props["length_per_unit"]),
+                 characteristic_length=r, source=source)

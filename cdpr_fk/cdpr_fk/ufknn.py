@@ -1,0 +1,414 @@
+"""The Unsupervised Forward Kinematics Neural Network (UFKNN) of Mishra & Caro 2022.
+
+A one-hidden-layer sigmoid network (eq. 18)
+
+    y = y_ref + S * (V sigma(W x_n + B)),   x_n = (x - x_ref) / x_scale,
+
+maps the input ``x = [l_hat (m), w_e (6)]`` to ``y = [s (6), t (m)]``. It is
+trained without labels on the geometrico-static loss (eq. 10) of the current
+message only, and its weights are kept from one message to the next
+(Algorithm 1: the warm start is the network itself).
+
+Normalization (the paper's "(A)" on the input is not specified): inputs are
+offsets from the first message scaled by r (lengths), m_E g (forces) and
+m_E g r (torques); outputs are offsets from the first solution scaled by r
+(position), 1 rad (angles) and m_E g / m (tensions). ``y_ref`` and ``x_ref``
+are fixed at :meth:`UFKNN.initialize`; the weights are random (seeded) with V
+projected so that the first output is exactly ``y_ref``.
+
+Optimizers:
+
+* ``sgd`` — the paper's update, eqs. (15)-(17): theta <- theta - alpha dL/dtheta,
+  stopped when L <= loss_threshold (Table 1: alpha 1e-4, mu 50,
+  threshold 0.0015, h 160) or after ``max_iterations``.
+* ``lm`` (default) — Gauss-Newton / Levenberg-Marquardt in weight space. With
+  J_theta = J_y dy/dtheta ((m+6) x n_theta) the minimum-norm damped step is
+  d_theta = -J_theta^T (J_theta J_theta^T + lambda I)^-1 r, and
+  J_theta J_theta^T = J_y K J_y^T with the network's (m+6) x (m+6) kernel
+  K = dy/dtheta dy/dtheta^T, which has a closed form for one input:
+  K = S (|sigma|^2 I + (1 + |x_n|^2) V diag(sigma'^2) V^T) S.
+  So each iteration needs one (m+6) x (m+6) solve; as lambda -> 0 the
+  output moves by the Newton step -J_y^-1 r.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from numba import njit
+
+from .kinetostatics import KinetostaticModel, evaluate_kernel
+from .solvers import DEFAULT_ACCEPT_LOSS, FKResult, Solver, initial_tensions, make_result
+
+#: Table 1 of the paper.
+PAPER_SETTINGS = {"hidden_nodes": 160, "optimizer": "sgd", "learning_rate": 1e-4,
+                  "mu": 50.0, "loss_threshold": 0.0015}
+
+_DEFAULT_THRESHOLD = {"lm": 1e-12, "sgd": PAPER_SETTINGS["loss_threshold"]}
+_DEFAULT_MAX_ITERATIONS = {"lm": 50, "sgd": 20000}
+
+
+def _sigmoid(z: np.ndarray) -> np.ndarray:
+    """Eq. (11), written with exp of -|z| so it never overflows."""
+    e = np.exp(-np.abs(z))
+    return np.where(z >= 0.0, 1.0 / (1.0 + e), e / (1.0 + e))
+
+
+class UFKNN(Solver):
+    """Warm-started UFKNN solver (Algorithm 1) with ``sgd`` or ``lm`` updates.
+
+    Parameters
+    ----------
+    model : KinetostaticModel
+        Supplies the loss and its Jacobian. If ``mu`` is given and differs
+        from ``model.mu``, a model with that mu is used.
+    hidden_nodes : int
+        h (Table 1: 160).
+    optimizer : {"lm", "sgd"}
+    learning_rate : float
+        alpha of eqs. (15)-(17), used by ``sgd`` (Table 1: 1e-4).
+    loss_threshold : float
+        Stop when the loss (10) is at or below it; a result is converged when
+        its loss is at most this (or 1e-12 if larger). Defaults: 1e-12 for
+        ``lm`` (length residuals <= 0.4 um, wrench residuals <= 1e-5 N; on the
+        dense spiral the measured pose error at this threshold is below 1e-4 mm),
+        0.0015 for ``sgd`` (Table 1).
+    max_iterations : int
+        Iteration cap per message (defaults: 50 ``lm``, 20000 ``sgd``).
+    step_tolerance : float
+        ``lm`` also stops when the output step is below this, relative.
+    seed : int
+        Seed of the random initial weights.
+    """
+
+    name = "ufknn"
+
+    def __init__(self, model: KinetostaticModel, hidden_nodes: int = 160, optimizer: str = "lm",
+                 learning_rate: float = 1e-4, mu: float | None = None,
+                 loss_threshold: float | None = None, max_iterations: int | None = None,
+                 step_tolerance: float = 1e-13, seed: int = 0,
+                 accept_loss: float = DEFAULT_ACCEPT_LOSS):
+        if mu is not None and float(mu) != model.mu:
+            model = KinetostaticModel(model.robot, mu=float(mu))
+        if optimizer not in ("lm", "sgd"):
+            raise ValueError(f"unknown UFKNN optimizer {optimizer!r} (expected lm or sgd)")
+        if int(hidden_nodes) < 1:
+            raise ValueError(f"hidden_nodes must be >= 1, got {hidden_nodes}")
+        threshold = _DEFAULT_THRESHOLD[optimizer] if loss_threshold is None else float(loss_threshold)
+        super().__init__(model, accept_loss=max(threshold, accept_loss))
+        self.name = "ufknn" if optimizer == "lm" else "ufknn_sgd"
+        self.hidden_nodes = int(hidden_nodes)
+        self.optimizer = optimizer
+        self.learning_rate = float(learning_rate)
+        self.loss_threshold = threshold
+        self.max_iterations = int(_DEFAULT_MAX_ITERATIONS[optimizer] if max_iterations is None
+                                  else max_iterations)
+        self.step_tolerance = float(step_tolerance)
+        self.seed = int(seed)
+        m = model.num_cables
+        r, weight = model.r, model.weight
+        self.x_scale = np.concatenate([np.full(m, r), np.full(3, weight), np.full(3, weight * r)])
+        self.y_scale = np.concatenate([np.full(3, r), np.ones(3), np.full(m, weight / m)])
+        self._gravity_input = model.gravity_wrench()
+        self._net = None   # (W, B, V, x_ref, y_ref)
+        self._lam = 1e-9
+
+    # ----------------------------------------------------------- state
+    @property
+    def initialized(self) -> bool:
+        return self._net is not None
+
+    def get_state(self):
+        return None if self._net is None else tuple(a.copy() for a in self._net)
+
+    def set_state(self, state) -> None:
+        self._net = None if state is None else tuple(a.copy() for a in state)
+
+    def _input(self, undeformed_lengths, wrench) -> np.ndarray:
+        w = self._gravity_input if wrench is None else np.asarray(wrench, float)
+        return np.concatenate([np.asarray(undeformed_lengths, float), w])
+
+    def initialize(self, pose, tensions, undeformed_lengths, wrench=None) -> FKResult:
+        """Random weights, output centred on the given first pose, then train on
+        the first message (the paper's "pre-iterations")."""
+        pose = np.asarray(pose, dtype=float)
+        if tensions is None:
+            tensions = initial_tensions(self.model, pose, wrench)
+        rng = np.random.default_rng(self.seed)
+        n_in = self.model.num_unknowns
+        h = self.hidden_nodes
+        W = rng.normal(0.0, 1.0 / np.sqrt(n_in), (h, n_in))
+        B = rng.normal(0.0, 1.0, h)
+        V = rng.normal(0.0, 1.0 / np.sqrt(h), (n_in, h))
+        x_ref = self._input(undeformed_lengths, wrench)
+        sig = _sigmoid(B)                  # hidden layer at x_n = 0
+        V -= np.outer(V @ sig, sig) / (sig @ sig)   # output offset 0 at the first input
+        y_ref = np.concatenate([pose, np.asarray(tensions, float)])
+        self._net = (W, B, V, x_ref, y_ref)
+        self._lam = 1e-9
+        result = self.solve(undeformed_lengths, wrench)
+        if not result.acceptable:
+            self._net = None
+        return result
+
+    # ----------------------------------------------------------- network
+    def predict(self, undeformed_lengths, wrench=None) -> np.ndarray:
+        """The network's output y = [s, t] (6+m,) for an input, without training."""
+        W, B, V, x_ref, y_ref = self._net
+        xn = (self._input(undeformed_lengths, wrench) - x_ref) / self.x_scale
+        return y_ref + self.y_scale * (V @ _sigmoid(W @ xn + B))
+
+    def _solve(self, undeformed_lengths, wrench, started) -> FKResult:
+        """Train on this message until the loss threshold (Algorithm 1's loop).
+
+        The weights are only kept if the result is acceptable; otherwise the
+        network is restored to its state before the call (the warm start is
+        never poisoned by a bad message).
+        """
+        saved = self._net
+        W, B, V, x_ref, y_ref = (a.copy() for a in saved)
+        la = np.asarray(undeformed_lengths, dtype=float)
+        xn = (self._input(la, wrench) - x_ref) / self.x_scale
+        with np.errstate(all="ignore"):
+            if self.optimizer == "lm":
+                y, r, it = self._train_lm(W, B, V, xn, y_ref, la, wrench)
+            else:
+                y, r, it = self._train_sgd(W, B, V, xn, y_ref, la, wrench)
+        result = make_result(self.model, y[:6], y[6:], la, wrench, it, started, self.name,
+                             self.accept_loss, residuals=r)
+        if result.acceptable:
+            self._net = (W, B, V, x_ref, y_ref)
+        else:
+            self._net = saved
+        return result
+
+    def _train_lm(self, W, B, V, xn, y_ref, la, wrench):
+        wrench_n, use_com = self.model.wrench_input(wrench)
+        y, r, it, lam = _lm_kernel(W, B, V, xn, y_ref, self.y_scale, la, wrench_n, use_com,
+                                   self.model.params, self.loss_threshold, self.max_iterations,
+                                   self.step_tolerance, self._lam)
+        self._lam = min(max(lam, 1e-12), 1e-3)
+        return y, r, it
+
+    def _train_sgd(self, W, B, V, xn, y_ref, la, wrench):
+        wrench_n, use_com = self.model.wrench_input(wrench)
+        return _sgd_kernel(W, B, V, xn, y_ref, self.y_scale, la, wrench_n, use_com,
+                           self.model.params, self.loss_threshold, self.max_iterations,
+                           self.learning_rate)
+
+
+@njit(cache=True)
+def _sigmoid_kernel(z):
+    out = np.empty_like(z)
+    for j in range(z.size):
+        if z[j] >= 0.0:
+            out[j] = 1.0 / (1.0 + math.exp(-z[j]))
+        else:
+            e = math.exp(z[j])
+            out[j] = e / (1.0 + e)
+    return out
+
+
+# Reassociation lets the compiler vectorize the reductions over hidden nodes
+# (without it each sum is latency-bound); no "finite-math" flags, because the
+# loops must still see NaN and inf.
+_FAST = {"reassoc", "contract"}
+
+
+@njit(cache=True, fastmath=_FAST)
+def _forward(W, B, V, xn, y_ref, S, sig, y):
+    """Hidden layer sigma(W x_n + B) into ``sig`` and output (eq. 18) into ``y``."""
+    h, n_in = W.shape
+    for j in range(h):
+        z = B[j]
+        for i in range(n_in):
+            z += W[j, i] * xn[i]
+        if z >= 0.0:
+            sig[j] = 1.0 / (1.0 + math.exp(-z))
+        else:
+            ez = math.exp(z)
+            sig[j] = ez / (1.0 + ez)
+    for k in range(y.size):
+        acc = 0.0
+        for j in range(h):
+            acc += V[k, j] * sig[j]
+        y[k] = y_ref[k] + S[k] * acc
+
+
+@njit(cache=True)
+def _cholesky_solve(A, b, L, x):
+    """Solve A x = b for a small symmetric positive-definite A; False if not PD."""
+    n = b.size
+    for i in range(n):
+        for j in range(i + 1):
+            acc = A[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            if i == j:
+                if acc <= 0.0:
+                    return False
+                L[i, i] = math.sqrt(acc)
+            else:
+                L[i, j] = acc / L[j, j]
+    for i in range(n):
+        acc = b[i]
+        for k in range(i):
+            acc -= L[i, k] * x[k]
+        x[i] = acc / L[i, i]
+    for i in range(n - 1, -1, -1):
+        acc = x[i]
+        for k in range(i + 1, n):
+            acc -= L[k, i] * x[k]
+        x[i] = acc / L[i, i]
+    return True
+
+
+@njit(cache=True, fastmath=_FAST)
+def _lm_kernel(W, B, V, xn, y_ref, S, lengths_hat, wrench_n, use_com, params, loss_threshold,
+               max_iterations, step_tolerance, lam):
+    """Gauss-Newton / LM in weight space (module docstring); updates W, B, V in place.
+
+    Written as explicit loops over preallocated buffers: for these sizes
+    (h = 160, m + 6 = 10) BLAS calls and temporaries cost more than the flops.
+    """
+    h, n_in = W.shape
+    n = y_ref.size
+    xx1 = 1.0
+    for i in range(n_in):
+        xx1 += xn[i] * xn[i]
+    sig = np.empty(h)
+    sig_new = np.empty(h)
+    dsig = np.empty(h)
+    q = np.empty(h)
+    y = np.empty(n)
+    y_new = np.empty(n)
+    r = np.empty(n)
+    r_new = np.empty(n)
+    Jy = np.empty((n, n))
+    J_new = np.empty((n, n))
+    K = np.empty((n, n))
+    Vd = np.empty_like(V)
+    JK = np.empty((n, n))
+    A = np.empty((n, n))
+    L = np.zeros((n, n))
+    g = np.empty(n)
+    e = np.empty(n)
+    W_new = np.empty_like(W)
+    B_new = np.empty_like(B)
+    V_new = np.empty_like(V)
+    _forward(W, B, V, xn, y_ref, S, sig, y)
+    evaluate_kernel(y[:6], y[6:], lengths_hat, wrench_n, use_com, params, True, r, Jy)
+    loss = r @ r
+    it = 0
+    while it < max_iterations and loss > loss_threshold and np.isfinite(loss):
+        it += 1
+        # network kernel K = S (|sig|^2 I + (1+|x|^2) V diag(sig'^2) V^T) S
+        sig2 = 0.0
+        for j in range(h):
+            dsig[j] = sig[j] * (1.0 - sig[j])
+            sig2 += sig[j] * sig[j]
+        for k in range(n):
+            for j in range(h):
+                Vd[k, j] = V[k, j] * dsig[j]
+        for k in range(n):
+            for l in range(k + 1):
+                acc = 0.0
+                for j in range(h):
+                    acc += Vd[k, j] * Vd[l, j]
+                val = S[k] * S[l] * xx1 * acc
+                if k == l:
+                    val += S[k] * S[k] * sig2
+                K[k, l] = val
+                K[l, k] = val
+        # A = Jy K Jy^T
+        for k in range(n):
+            for l in range(n):
+                acc = 0.0
+                for p in range(n):
+                    acc += Jy[k, p] * K[p, l]
+                JK[k, l] = acc
+        trace = 0.0
+        for k in range(n):
+            for l in range(n):
+                acc = 0.0
+                for p in range(n):
+                    acc += JK[k, p] * Jy[l, p]
+                A[k, l] = acc
+            trace += A[k, k]
+        scale = trace / n
+        accepted = False
+        loss_new = loss
+        for _ in range(12):
+            for k in range(n):
+                A[k, k] += lam * scale
+            ok = _cholesky_solve(A, r, L, g)
+            for k in range(n):
+                A[k, k] -= lam * scale
+            if not ok:
+                lam *= 100.0
+                continue
+            for p in range(n):            # e = S * (Jy^T g): output-space step
+                acc = 0.0
+                for k in range(n):
+                    acc += Jy[k, p] * g[k]
+                e[p] = S[p] * acc
+            for j in range(h):            # back-propagation to the hidden layer
+                acc = 0.0
+                for k in range(n):
+                    acc += V[k, j] * e[k]
+                q[j] = dsig[j] * acc
+                B_new[j] = B[j] - q[j]
+                for i in range(n_in):
+                    W_new[j, i] = W[j, i] - q[j] * xn[i]
+                for k in range(n):
+                    V_new[k, j] = V[k, j] - e[k] * sig[j]
+            _forward(W_new, B_new, V_new, xn, y_ref, S, sig_new, y_new)
+            evaluate_kernel(y_new[:6], y_new[6:], lengths_hat, wrench_n, use_com, params, True,
+                            r_new, J_new)
+            loss_new = r_new @ r_new
+            if loss_new < loss:
+                accepted = True
+                lam = max(lam * 0.1, 1e-12)
+                break
+            lam *= 100.0
+        if not accepted:
+            break
+        small = True
+        for k in range(n):
+            if abs(y_new[k] - y[k]) > step_tolerance * (1.0 + abs(y_new[k])):
+                small = False
+        W[:, :] = W_new
+        B[:] = B_new
+        V[:, :] = V_new
+        sig, sig_new = sig_new, sig
+        y, y_new = y_new, y
+        r, r_new = r_new, r
+        Jy, J_new = J_new, Jy
+        loss = loss_new
+        if small:
+            break
+    return y, r, it, lam
+
+
+@njit(cache=True)
+def _sgd_kernel(W, B, V, xn, y_ref, S, lengths_hat, wrench_n, use_com, params, loss_threshold,
+                max_iterations, alpha):
+    """The paper's gradient-descent update, eqs. (15)-(17); updates W, B, V in place."""
+    n_out = y_ref.size
+    r = np.empty(n_out)
+    Jy = np.empty((n_out, n_out))
+    it = 0
+    while True:
+        sig = _sigmoid_kernel(W @ xn + B)
+        y = y_ref + S * (V @ sig)
+        evaluate_kernel(y[:6], y[6:], lengths_hat, wrench_n, use_com, params, True, r, Jy)
+        loss = r @ r
+        if loss <= loss_threshold or it >= max_iterations or not np.isfinite(loss):
+            return y, r, it
+        it += 1
+        e = S * (2.0 * (Jy.T @ r))                # dL/d(V sigma), eqs. (20)-(22)
+        q = (sig * (1.0 - sig)) * (V.T @ e)
+        V -= alpha * np.outer(e, sig)             # eq. (16)
+        B -= alpha * q                            # eq. (17)
+        W -= alpha * np.outer(q, xn)              # eq. (15)

@@ -1,0 +1,93 @@
+"""UFKNN (Algorithm 1): warm start, the weight-space Gauss-Newton step, the paper's SGD."""
+import numpy as np
+import pytest
+
+from cdpr_fk import ufknn as ufknn_module
+from cdpr_fk.kinetostatics import KinetostaticModel
+from cdpr_fk.robot import load_robot, packaged_robot_path
+from cdpr_fk.simulation import densify, simulate_path, spiral_path
+from cdpr_fk.ufknn import PAPER_SETTINGS, UFKNN
+
+
+@pytest.fixture(scope="module")
+def craft():
+    mdl = KinetostaticModel(load_robot(packaged_robot_path("craft_like_4c")))
+    dense = simulate_path(mdl, densify(spiral_path(mdl), rate_hz=1000, speed=0.5)[:400], check_stability=False)
+    return mdl, dense
+
+
+def test_warm_start_along_a_dense_path(craft):
+    mdl, truth = craft
+    net = UFKNN(mdl)
+    assert net.initialize(truth.poses[0], truth.tensions[0], truth.undeformed_lengths[0]).acceptable
+    iterations = []
+    for k in range(1, len(truth)):
+        res = net.solve(truth.undeformed_lengths[k])
+        assert res.acceptable
+        iterations.append(res.iterations)
+        assert np.linalg.norm(res.pose[:3] - truth.poses[k, :3]) < 1e-5 * 1e-3 * 1e3   # 0.01 mm
+        assert np.abs(res.tensions - truth.tensions[k]).max() < 0.01
+    # warm-started from the previous message the default needs one or two updates
+    assert np.median(iterations) <= 2
+
+
+def test_weights_persist_between_messages(craft):
+    mdl, truth = craft
+    net = UFKNN(mdl)
+    net.initialize(truth.poses[0], truth.tensions[0], truth.undeformed_lengths[0])
+    before = net.get_state()
+    net.solve(truth.undeformed_lengths[5])
+    after = net.get_state()
+    assert not np.array_equal(before[2], after[2])        # V was trained
+    assert np.array_equal(before[3], after[3])            # x_ref fixed at initialize
+    # prediction without training uses the stored weights
+    pred = net.predict(truth.undeformed_lengths[5])
+    assert pred[:6] == pytest.approx(net.solve(truth.undeformed_lengths[5]).pose, abs=1e-6)
+
+
+def test_lm_step_moves_output_by_the_newton_step(craft):
+    """With a tiny damping, one weight-space step changes y by -J_y^-1 r (to first order)."""
+    mdl, truth = craft
+    net = UFKNN(mdl)
+    net.initialize(truth.poses[0], truth.tensions[0], truth.undeformed_lengths[0])
+    W, B, V, x_ref, y_ref = net.get_state()
+    la = truth.undeformed_lengths[40]                     # 20 mm along the path
+    xn = (net._input(la, None) - x_ref) / net.x_scale
+    y0 = net.predict(la)
+    r, J = mdl.residuals_and_jacobian(y0[:6], y0[6:], la)
+    newton_y = y0 - np.linalg.solve(J, r)
+    wn, use_com = mdl.wrench_input(None)
+    y1, _, it, _ = ufknn_module._lm_kernel(W, B, V, xn, y_ref, net.y_scale, la, wn, use_com,
+                                           mdl.params, 0.0, 1, 0.0, 1e-14)
+    assert it == 1
+    assert np.abs(y1 - newton_y).max() < 1e-3 * np.abs(newton_y - y0).max()
+
+
+def test_paper_sgd_settings_run_and_reduce_the_loss(craft):
+    mdl, truth = craft
+    net = UFKNN(mdl, hidden_nodes=PAPER_SETTINGS["hidden_nodes"], optimizer="sgd",
+                learning_rate=PAPER_SETTINGS["learning_rate"], mu=PAPER_SETTINGS["mu"],
+                loss_threshold=PAPER_SETTINGS["loss_threshold"], max_iterations=20000)
+    assert net.accept_loss == 0.0015
+    first = net.initialize(truth.poses[0], truth.tensions[0], truth.undeformed_lengths[0])
+    assert first.acceptable
+    # 10 cm away the first prediction is far above the threshold; SGD brings it under
+    far = simulate_path(mdl, truth.poses[:1] + np.array([0.1, 0, 0, 0, 0, 0]))
+    start_loss = mdl.loss(*np.split(net.predict(far.undeformed_lengths[0]), [6]), far.undeformed_lengths[0])
+    res = net.solve(far.undeformed_lengths[0])
+    assert start_loss > 0.0015
+    assert res.loss <= 0.0015 and res.iterations > 1
+
+
+def test_sgd_iteration_cap_is_not_converged(craft):
+    mdl, truth = craft
+    net = UFKNN(mdl, optimizer="sgd", loss_threshold=1e-12, max_iterations=5)
+    res = net.initialize(truth.poses[0] + np.array([0.05, 0, 0, 0, 0, 0]), truth.tensions[0],
+                         truth.undeformed_lengths[0])
+    assert res.iterations == 5 and not res.converged and not net.initialized
+
+
+def test_mu_changes_the_model_loss(craft):
+    mdl, _ = craft
+    net = UFKNN(mdl, mu=10.0)
+    assert net.model.mu == 10.0 and mdl.mu == 50.0

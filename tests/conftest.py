@@ -1,0 +1,5 @@
+"""Shared pytest set-up: make ``tests/harness.py`` importable in importlib mode."""
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -1,0 +1,126 @@
+"""Topic-level test harness: isolated ROS environments and node subprocesses.
+
+Every test that talks ROS gets its own ``ROS_DOMAIN_ID`` (reserved through
+``domain_coordinator`` so parallel runs on one machine never share a domain),
+discovery limited to localhost, and UDPv4 transport (shared memory between
+short-lived processes is the known source of flaky matching here).
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import domain_coordinator
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+# Not .resolve(): the venv's python is a symlink to the base interpreter.
+VENV_BIN = Path(sys.executable).absolute().parent if (Path(sys.executable).parent / "fk_node").exists() \
+    else REPO_ROOT / ".venv" / "bin"
+
+
+@contextlib.contextmanager
+def ros_environment() -> Iterator[dict]:
+    """Yield an environment dict with a reserved, unique ROS domain.
+
+    The same settings are applied to ``os.environ`` for the duration, so an
+    in-process rclpy context (the test's own publisher/subscriber) uses them too.
+    """
+    # The body's exceptions are never thrown into domain_coordinator's
+    # generator: its ``except OSError: pass`` would swallow e.g. a
+    # FileNotFoundError and fail with "generator didn't stop after throw()".
+    reservation = domain_coordinator.domain_id()
+    domain = reservation.__enter__()
+    try:
+        overrides = {
+            "ROS_DOMAIN_ID": str(domain),
+            "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+            "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4",
+            "RMW_IMPLEMENTATION": "rmw_fastrtps_cpp",
+            "PYTHONUNBUFFERED": "1",
+        }
+        saved = {k: os.environ.get(k) for k in overrides}
+        os.environ.update(overrides)
+        try:
+            yield dict(os.environ)
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+    finally:
+        reservation.__exit__(None, None, None)
+
+
+def executable(name: str) -> str:
+    """Path of a console script installed in the venv (``fk_node``, ...)."""
+    path = VENV_BIN / name
+    if not path.exists():
+        raise FileNotFoundError(f"console script {name!r} not found in {VENV_BIN}; run `make test`")
+    return str(path)
+
+
+def start_node(name: str, args: Sequence[str] = (), env: dict | None = None,
+               cwd: str | Path | None = None) -> subprocess.Popen:
+    """Start a console-script node as a subprocess (stdout+stderr captured as text)."""
+    return subprocess.Popen([executable(name), *args], env=env, cwd=cwd,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def stop_node(proc: subprocess.Popen, timeout: float = 10.0) -> tuple[int, str]:
+    """SIGINT the node, wait, and return (exit code, combined output)."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+        return -9, out
+    return proc.returncode, out
+
+
+def wait_for(predicate, timeout: float, spin=None, interval: float = 0.01) -> bool:
+    """Poll ``predicate`` (spinning ``spin()`` between polls) until true or timeout."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if spin is not None:
+            spin()
+        if predicate():
+            return True
+        if spin is None:
+            time.sleep(interval)
+    return bool(predicate())
+
+
+@contextlib.contextmanager
+def ros_client(name: str = "test_client"):
+    """An in-process rclpy node on its own context; yields ``(node, spin)``.
+
+    Use inside ``ros_environment()`` (the domain is read at init). ``spin()``
+    runs one executor iteration (10 ms timeout) and fits ``wait_for(spin=...)``.
+    """
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    context = rclpy.Context()
+    rclpy.init(context=context, signal_handler_options=rclpy.SignalHandlerOptions.NO)
+    node = rclpy.create_node(name, context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+
+    def spin(timeout: float = 0.01) -> None:
+        executor.spin_once(timeout_sec=timeout)
+
+    try:
+        yield node, spin
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
