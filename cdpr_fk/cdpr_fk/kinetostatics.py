@@ -91,15 +91,24 @@ def evaluate_kernel(pose, t, lengths_hat, wrench_n, use_com, params, want_jacobi
 
     Compiled (numba) because it runs several times per message at 1 kHz; the
     loop over cables is compiled code. ``params`` is
-    :attr:`KinetostaticModel.params`; ``wrench_n`` is [f; tau / r];
+    :attr:`KinetostaticModel.params` (one array, so that calls stay cheap:
+    rows 0..m-1 hold [a_i, b_i, |b_i|^2, E A_i], row m holds
+    [r, sqrt(mu) / (m_E g), centre of mass, gravity force]); ``wrench_n`` is [f; tau / r];
     ``use_com`` adds the pose-dependent torque of gravity at the centre of mass.
 
     Derivatives are taken with respect to p and to the angular velocity omega
     (delta (R b_i) = omega x R b_i), then mapped to Euler-angle rates by E, so
     that every block is a 3x3 sum over cables.
     """
-    a, b, b_sq, ea, r, ws, com, g = params
-    m = a.shape[0]
+    m = params.shape[0] - 1
+    a = params[:m, 0:3]
+    b = params[:m, 3:6]
+    b_sq = params[:m, 6]
+    ea = params[:m, 7]
+    r = params[m, 0]
+    ws = params[m, 1]
+    com = params[m, 2:5]
+    g = params[m, 5:8]
     phi, theta, psi = pose[3], pose[4], pose[5]
     cf, sf = math.cos(phi), math.sin(phi)
     ct, st = math.cos(theta), math.sin(theta)
@@ -238,10 +247,16 @@ class KinetostaticModel:
         self._gravity_normalized = np.concatenate([self.gravity_force, np.zeros(3)])
         self._anchor_sq = np.sum(self.anchor_points**2, axis=1)    # |b_i|^2, (m,)
         #: Arrays the compiled kernels need, in :func:`evaluate_kernel`'s order.
-        self.params = (np.ascontiguousarray(self.exit_points), np.ascontiguousarray(self.anchor_points),
-                       self._anchor_sq, np.ascontiguousarray(self.axial_stiffness, dtype=float),
-                       self.r, float(self.wrench_scale), np.ascontiguousarray(self.center_of_mass),
-                       self.gravity_force)
+        params = np.zeros((self.num_cables + 1, 8))
+        params[:-1, 0:3] = self.exit_points
+        params[:-1, 3:6] = self.anchor_points
+        params[:-1, 6] = self._anchor_sq
+        params[:-1, 7] = self.axial_stiffness
+        params[-1, :2] = self.r, self.wrench_scale
+        params[-1, 2:5] = self.center_of_mass
+        params[-1, 5:8] = self.gravity_force
+        params.setflags(write=False)
+        self.params = params
         self._no_jacobian = np.empty((1, 1))
 
     # ------------------------------------------------------------------ basics

@@ -11,6 +11,7 @@ protocol); :func:`cold_start` finds the first one when no pose is known.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -32,7 +33,7 @@ DEFAULT_ACCEPT_LOSS = 1e-12
 MAX_STRAIN = 0.05
 
 
-@dataclass
+@dataclass(eq=False)
 class FKResult:
     """Outcome of one forward geometrico-static solve (any solver).
 
@@ -42,44 +43,88 @@ class FKResult:
         [x, y, z, phi, theta, psi] of P in the base frame, m and rad.
     tensions : array, shape (m,)
         Cable tensions, N.
-    elongated_lengths : array, shape (m,)
-        l_i(s), m (eq. 7).
-    length_residuals : array, shape (m,)
-        l_hat - xi(s, t), m.
-    wrench_residuals : array, shape (6,)
-        w_e - W t in N and N m (torques not divided by r).
+    iterations : int
+        Solver iterations (function evaluations for ``lsq``).
+    loss : float
+        Final loss, eq. (10).
+    converged : bool
+        loss at most the solver's threshold.
+    residuals : array, shape (m+6,)
+        The model's dimensionless residuals at the solution.
     min_hessian_eigenvalue : float
         Smallest eigenvalue of the energy Hessian (> 0: stable); nan if not computed.
-    slack, below_min, above_max : array of bool, shape (m,)
-        t < 0; t < tension_min; t > tension_max.
+
+    Derived (properties): ``elongated_lengths`` (m,) m; ``length_residuals``
+    (m,) m = l_hat - xi(s, t); ``wrench_residuals`` (6,) N and N m = w_e - W t;
+    ``slack``, ``below_min``, ``above_max`` (m,) bool; ``max_strain``;
+    ``taut``, ``finite``, ``plausible``, ``status``. ``acceptable`` (converged,
+    finite, taut and plausible: the only results a node publishes) is computed
+    at construction.
     """
 
     pose: np.ndarray
     tensions: np.ndarray
-    elongated_lengths: np.ndarray
     iterations: int
     loss: float
     converged: bool
-    length_residuals: np.ndarray
-    wrench_residuals: np.ndarray
-    slack: np.ndarray
-    below_min: np.ndarray
-    above_max: np.ndarray
-    solve_time: float
-    solver: str
+    residuals: np.ndarray
+    undeformed_lengths: np.ndarray = field(repr=False)
+    model: KinetostaticModel = field(repr=False)
+    solve_time: float = 0.0
+    solver: str = ""
     message: str = ""
     min_hessian_eigenvalue: float = float("nan")
+    acceptable: bool = field(init=False)
+
+    def __post_init__(self):
+        # Computed once, cheaply: this is checked for every message at 1 kHz.
+        # A NaN anywhere makes the loss NaN (not converged) and comparisons False.
+        t = self.tensions
+        self.acceptable = bool(self.converged and t.size and t.min() >= 0.0
+                               and (t / self.model.axial_stiffness).max() <= MAX_STRAIN
+                               and math.isfinite(float(self.pose.sum())))
+
+    @property
+    def length_residuals(self) -> np.ndarray:
+        return self.residuals[:self.model.num_cables] * self.model.r
+
+    @property
+    def wrench_residuals(self) -> np.ndarray:
+        return self.model.split_residuals(self.residuals)[1]
+
+    @property
+    def elongated_lengths(self) -> np.ndarray:
+        """l_i(s) (eq. 7), from xi = l_hat - length residual and eq. 3 (no second IK)."""
+        with np.errstate(all="ignore"):
+            return ((self.undeformed_lengths - self.length_residuals)
+                    * (1.0 + self.tensions / self.model.axial_stiffness))
+
+    @property
+    def slack(self) -> np.ndarray:
+        return self.tensions < 0.0
+
+    @property
+    def below_min(self) -> np.ndarray:
+        return self.tensions < self.model.robot.tension_min
+
+    @property
+    def above_max(self) -> np.ndarray:
+        return self.tensions > self.model.robot.tension_max
+
+    @property
+    def max_strain(self) -> float:
+        with np.errstate(all="ignore"):
+            strain = float(np.max(self.tensions / self.model.axial_stiffness, initial=0.0))
+        return strain if np.isfinite(strain) else float("inf")
 
     @property
     def taut(self) -> bool:
         """No cable is slack (every tension >= 0)."""
-        return not bool(self.slack.any())
+        return bool(self.tensions.min(initial=0.0) >= 0.0) and not np.isnan(self.tensions).any()
 
     @property
     def finite(self) -> bool:
         return bool(np.isfinite(self.pose).all() and np.isfinite(self.tensions).all())
-
-    max_strain: float = 0.0
 
     @property
     def plausible(self) -> bool:
@@ -89,12 +134,7 @@ class FKResult:
         cable's elastic range (e.g. lengths far too short for the frame); the
         massless linear-elastic model means nothing there.
         """
-        return bool(self.max_strain <= MAX_STRAIN)
-
-    @property
-    def acceptable(self) -> bool:
-        """Converged, finite, taut and plausible: the only results a node publishes."""
-        return self.converged and self.finite and self.taut and self.plausible
+        return self.max_strain <= MAX_STRAIN
 
     @property
     def status(self) -> str:
@@ -115,30 +155,21 @@ class FKResult:
 def make_result(model: KinetostaticModel, pose, tensions, undeformed_lengths, wrench,
                 iterations: int, started: float, solver: str, accept_loss: float,
                 message: str = "", residuals: np.ndarray | None = None) -> FKResult:
-    """Assemble an :class:`FKResult` from a solution (computes residuals and flags)."""
-    pose = np.array(pose, dtype=float)
-    tensions = np.array(tensions, dtype=float)
+    """Assemble an :class:`FKResult` from a solution (residuals computed if not given)."""
+    pose = np.asarray(pose, dtype=float)
+    tensions = np.asarray(tensions, dtype=float)
     if residuals is None:
         with np.errstate(all="ignore"):
             residuals = model.residuals(pose, tensions, undeformed_lengths, wrench)
     loss = float(residuals @ residuals)
-    if not np.isfinite(loss):
+    if loss != loss:      # NaN
         loss = float("inf")
-    length_res, wrench_res = model.split_residuals(residuals)
-    robot = model.robot
-    # l = xi (1 + t / EA) with xi = l_hat - length residual (eq. 3): no second IK
-    with np.errstate(all="ignore"):
-        elongated = (np.asarray(undeformed_lengths, float) - length_res) * (1.0 + tensions / model.axial_stiffness)
-    converged = bool(loss <= accept_loss)
+    converged = loss <= accept_loss
     if not message:
-        message = "converged" if converged else f"loss {loss:.3g} above {accept_loss:.3g}"
-    with np.errstate(all="ignore"):
-        strain = float(np.max(tensions / model.axial_stiffness, initial=0.0))
-    return FKResult(max_strain=strain if np.isfinite(strain) else float("inf"), pose=pose, tensions=tensions, elongated_lengths=elongated,
-                    iterations=int(iterations), loss=loss, converged=converged,
-                    length_residuals=length_res, wrench_residuals=wrench_res,
-                    slack=tensions < 0.0, below_min=tensions < robot.tension_min,
-                    above_max=tensions > robot.tension_max,
+        message = "converged" if converged else "loss above threshold"
+    return FKResult(pose=pose, tensions=tensions, iterations=int(iterations), loss=loss,
+                    converged=converged, residuals=residuals,
+                    undeformed_lengths=np.asarray(undeformed_lengths, dtype=float), model=model,
                     solve_time=time.perf_counter() - started, solver=solver, message=message)
 
 
@@ -241,6 +272,10 @@ def newton_solve(model: KinetostaticModel, undeformed_lengths, wrench, pose0, te
 def invalid_input(model: KinetostaticModel, undeformed_lengths: np.ndarray, wrench) -> str:
     """Why an input cannot be solved ('' if it can): shape, NaN/inf, length <= 0."""
     m = model.num_cables
+    if (undeformed_lengths.shape == (m,) and math.isfinite(undeformed_lengths.sum())
+            and undeformed_lengths.min() > 0.0
+            and (wrench is None or math.isfinite(float(np.sum(wrench))) and np.shape(wrench) == (6,))):
+        return ""        # the common case, checked cheaply
     names = model.robot.cable_names
     if undeformed_lengths.shape != (m,):
         return f"expected {m} undeformed lengths, got shape {undeformed_lengths.shape}"
@@ -312,13 +347,11 @@ class Solver:
         problem = invalid_input(self.model, la, wrench)
         if problem:
             m = self.model.num_cables
-            nan = np.full(m, np.nan)
-            return FKResult(pose=np.full(6, np.nan), tensions=nan, elongated_lengths=nan,
-                            iterations=0, loss=float("inf"), converged=False,
-                            length_residuals=nan, wrench_residuals=np.full(6, np.nan),
-                            slack=np.zeros(m, bool), below_min=np.zeros(m, bool),
-                            above_max=np.zeros(m, bool), solve_time=time.perf_counter() - started,
-                            solver=self.name, message=f"invalid input: {problem}")
+            return FKResult(pose=np.full(6, np.nan), tensions=np.full(m, np.nan), iterations=0,
+                            loss=float("inf"), converged=False, residuals=np.full(m + 6, np.nan),
+                            undeformed_lengths=np.full(m, np.nan), model=self.model,
+                            solve_time=time.perf_counter() - started, solver=self.name,
+                            message=f"invalid input: {problem}")
         return self._solve(la, wrench, started)
 
     def _solve(self, undeformed_lengths, wrench, started) -> FKResult:  # pragma: no cover
@@ -338,10 +371,9 @@ class NewtonSolver(Solver):
         self.step_tolerance = float(step_tolerance)
 
     def _solve(self, undeformed_lengths, wrench, started) -> FKResult:
-        with np.errstate(all="ignore"):
-            y, r, it = newton_solve(self.model, undeformed_lengths, wrench, self._pose,
-                                    self._tensions, self.max_iterations, self.loss_tolerance,
-                                    self.step_tolerance)
+        y, r, it = newton_solve(self.model, undeformed_lengths, wrench, self._pose,
+                                self._tensions, self.max_iterations, self.loss_tolerance,
+                                self.step_tolerance)
         result = make_result(self.model, y[:6], y[6:], undeformed_lengths, wrench, it, started,
                              self.name, self.accept_loss, residuals=r)
         self._remember(result)
@@ -452,8 +484,8 @@ def cold_start(model: KinetostaticModel, undeformed_lengths, wrench=None,
     problem = invalid_input(model, la, wrench)
     if problem:
         m = model.num_cables
-        return make_result(model, np.full(6, np.nan), np.full(m, np.nan), np.ones(m), None, 0,
-                           started, "cold_start", accept_loss, message=f"invalid input: {problem}")
+        return make_result(model, np.full(6, np.nan), np.full(m, np.nan), np.full(m, np.nan), None,
+                           0, started, "cold_start", accept_loss, message=f"invalid input: {problem}")
     candidates = []
     total_iterations = 0
     with np.errstate(all="ignore"):
@@ -478,7 +510,6 @@ def cold_start(model: KinetostaticModel, undeformed_lengths, wrench=None,
         result = make_result(model, np.full(6, np.nan), np.full(model.num_cables, np.nan), la,
                              wrench, total_iterations, started, "cold_start", accept_loss,
                              message="no taut equilibrium found from any start")
-        result.converged = False
         return result
     best = min(candidates, key=lambda c: (not c[2], not c[3] > 0.0, c[4]))
     result = make_result(model, best[0], best[1], la, wrench, total_iterations, started,

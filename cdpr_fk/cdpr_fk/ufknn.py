@@ -111,7 +111,8 @@ class UFKNN(Solver):
         self.x_scale = np.concatenate([np.full(m, r), np.full(3, weight), np.full(3, weight * r)])
         self.y_scale = np.concatenate([np.full(3, r), np.ones(3), np.full(m, weight / m)])
         self._gravity_input = model.gravity_wrench()
-        self._net = None   # (W, B, V, x_ref, y_ref)
+        self._net = None     # (W, B, V, x_ref, y_ref)
+        self._spare = None   # buffers the next message is trained into
         self._lam = 1e-9
 
     # ----------------------------------------------------------- state
@@ -123,7 +124,11 @@ class UFKNN(Solver):
         return None if self._net is None else tuple(a.copy() for a in self._net)
 
     def set_state(self, state) -> None:
-        self._net = None if state is None else tuple(a.copy() for a in state)
+        self._set_net(None if state is None else tuple(a.copy() for a in state))
+
+    def _set_net(self, net) -> None:
+        self._net = net
+        self._spare = None if net is None else tuple(np.empty_like(a) for a in net[:3])
 
     def _input(self, undeformed_lengths, wrench) -> np.ndarray:
         w = self._gravity_input if wrench is None else np.asarray(wrench, float)
@@ -145,11 +150,11 @@ class UFKNN(Solver):
         sig = _sigmoid(B)                  # hidden layer at x_n = 0
         V -= np.outer(V @ sig, sig) / (sig @ sig)   # output offset 0 at the first input
         y_ref = np.concatenate([pose, np.asarray(tensions, float)])
-        self._net = (W, B, V, x_ref, y_ref)
+        self._set_net((W, B, V, x_ref, y_ref))
         self._lam = 1e-9
         result = self.solve(undeformed_lengths, wrench)
         if not result.acceptable:
-            self._net = None
+            self._set_net(None)
         return result
 
     # ----------------------------------------------------------- network
@@ -162,40 +167,29 @@ class UFKNN(Solver):
     def _solve(self, undeformed_lengths, wrench, started) -> FKResult:
         """Train on this message until the loss threshold (Algorithm 1's loop).
 
-        The weights are only kept if the result is acceptable; otherwise the
-        network is restored to its state before the call (the warm start is
-        never poisoned by a bad message).
+        The kernels read the current weights and train a second set of
+        buffers; the two are swapped only if the result is acceptable, so a
+        bad message never poisons the warm start (and nothing is copied in
+        Python per message).
         """
-        saved = self._net
-        W, B, V, x_ref, y_ref = (a.copy() for a in saved)
-        la = np.asarray(undeformed_lengths, dtype=float)
-        xn = (self._input(la, wrench) - x_ref) / self.x_scale
-        with np.errstate(all="ignore"):
-            if self.optimizer == "lm":
-                y, r, it = self._train_lm(W, B, V, xn, y_ref, la, wrench)
-            else:
-                y, r, it = self._train_sgd(W, B, V, xn, y_ref, la, wrench)
-        result = make_result(self.model, y[:6], y[6:], la, wrench, it, started, self.name,
-                             self.accept_loss, residuals=r)
-        if result.acceptable:
-            self._net = (W, B, V, x_ref, y_ref)
+        W, B, V, x_ref, y_ref = self._net
+        W_out, B_out, V_out = self._spare
+        x = self._input(undeformed_lengths, wrench)
+        wrench_n, use_com = self.model.wrench_input(wrench)
+        kernel_args = (W, B, V, W_out, B_out, V_out, x, x_ref, self.x_scale, y_ref, self.y_scale,
+                       undeformed_lengths, wrench_n, use_com, self.model.params,
+                       self.loss_threshold, self.max_iterations)
+        if self.optimizer == "lm":
+            y, r, it, lam = _lm_kernel(*kernel_args, self.step_tolerance, self._lam)
+            self._lam = min(max(lam, 1e-12), 1e-3)
         else:
-            self._net = saved
+            y, r, it = _sgd_kernel(*kernel_args, self.learning_rate)
+        result = make_result(self.model, y[:6], y[6:], undeformed_lengths, wrench, it, started,
+                             self.name, self.accept_loss, residuals=r)
+        if result.acceptable:
+            self._net = (W_out, B_out, V_out, x_ref, y_ref)
+            self._spare = (W, B, V)
         return result
-
-    def _train_lm(self, W, B, V, xn, y_ref, la, wrench):
-        wrench_n, use_com = self.model.wrench_input(wrench)
-        y, r, it, lam = _lm_kernel(W, B, V, xn, y_ref, self.y_scale, la, wrench_n, use_com,
-                                   self.model.params, self.loss_threshold, self.max_iterations,
-                                   self.step_tolerance, self._lam)
-        self._lam = min(max(lam, 1e-12), 1e-3)
-        return y, r, it
-
-    def _train_sgd(self, W, B, V, xn, y_ref, la, wrench):
-        wrench_n, use_com = self.model.wrench_input(wrench)
-        return _sgd_kernel(W, B, V, xn, y_ref, self.y_scale, la, wrench_n, use_com,
-                           self.model.params, self.loss_threshold, self.max_iterations,
-                           self.learning_rate)
 
 
 @njit(cache=True)
@@ -264,14 +258,26 @@ def _cholesky_solve(A, b, L, x):
     return True
 
 
+@njit(cache=True)
+def _start(W_in, B_in, V_in, W, B, V, x, x_ref, x_scale):
+    """Copy the current weights into the training buffers; normalized input."""
+    W[:, :] = W_in
+    B[:] = B_in
+    V[:, :] = V_in
+    return (x - x_ref) / x_scale
+
+
 @njit(cache=True, fastmath=_FAST)
-def _lm_kernel(W, B, V, xn, y_ref, S, lengths_hat, wrench_n, use_com, params, loss_threshold,
-               max_iterations, step_tolerance, lam):
-    """Gauss-Newton / LM in weight space (module docstring); updates W, B, V in place.
+def _lm_kernel(W_in, B_in, V_in, W, B, V, x, x_ref, x_scale, y_ref, S, lengths_hat, wrench_n,
+               use_com, params, loss_threshold, max_iterations, step_tolerance, lam):
+    """Gauss-Newton / LM in weight space (module docstring).
+
+    Trains the buffers W, B, V starting from W_in, B_in, V_in (left unchanged).
 
     Written as explicit loops over preallocated buffers: for these sizes
     (h = 160, m + 6 = 10) BLAS calls and temporaries cost more than the flops.
     """
+    xn = _start(W_in, B_in, V_in, W, B, V, x, x_ref, x_scale)
     h, n_in = W.shape
     n = y_ref.size
     xx1 = 1.0
@@ -392,9 +398,10 @@ def _lm_kernel(W, B, V, xn, y_ref, S, lengths_hat, wrench_n, use_com, params, lo
 
 
 @njit(cache=True)
-def _sgd_kernel(W, B, V, xn, y_ref, S, lengths_hat, wrench_n, use_com, params, loss_threshold,
-                max_iterations, alpha):
-    """The paper's gradient-descent update, eqs. (15)-(17); updates W, B, V in place."""
+def _sgd_kernel(W_in, B_in, V_in, W, B, V, x, x_ref, x_scale, y_ref, S, lengths_hat, wrench_n,
+                use_com, params, loss_threshold, max_iterations, alpha):
+    """The paper's gradient-descent update, eqs. (15)-(17), on the buffers W, B, V."""
+    xn = _start(W_in, B_in, V_in, W, B, V, x, x_ref, x_scale)
     n_out = y_ref.size
     r = np.empty(n_out)
     Jy = np.empty((n_out, n_out))

@@ -52,13 +52,13 @@ def test_lm_step_moves_output_by_the_newton_step(craft):
     net.initialize(truth.poses[0], truth.tensions[0], truth.undeformed_lengths[0])
     W, B, V, x_ref, y_ref = net.get_state()
     la = truth.undeformed_lengths[40]                     # 20 mm along the path
-    xn = (net._input(la, None) - x_ref) / net.x_scale
     y0 = net.predict(la)
     r, J = mdl.residuals_and_jacobian(y0[:6], y0[6:], la)
     newton_y = y0 - np.linalg.solve(J, r)
     wn, use_com = mdl.wrench_input(None)
-    y1, _, it, _ = ufknn_module._lm_kernel(W, B, V, xn, y_ref, net.y_scale, la, wn, use_com,
-                                           mdl.params, 0.0, 1, 0.0, 1e-14)
+    buffers = (np.empty_like(W), np.empty_like(B), np.empty_like(V))
+    y1, _, it, _ = ufknn_module._lm_kernel(W, B, V, *buffers, net._input(la, None), x_ref, net.x_scale,
+                                           y_ref, net.y_scale, la, wn, use_com, mdl.params, 0.0, 1, 0.0, 1e-14)
     assert it == 1
     assert np.abs(y1 - newton_y).max() < 1e-3 * np.abs(newton_y - y0).max()
 
