@@ -217,6 +217,45 @@ def evaluate_kernel(pose, t, lengths_hat, wrench_n, use_com, params, want_jacobi
                 J[m + 3 + k, 3 + j] = ws / r * dTE[k, j]
 
 
+@njit(cache=True)
+def solve_small(A, b, x):
+    """Solve A x = b (small dense system) by Gaussian elimination with partial
+    pivoting, into ``x``. Returns False if A is singular or not finite.
+
+    Hand-written rather than np.linalg.solve: for 10x10 systems the LAPACK
+    call costs more than the arithmetic, and it makes compilation much slower.
+    """
+    n = b.size
+    M = A.copy()
+    x[:] = b
+    for col in range(n):
+        pivot = col
+        best = abs(M[col, col])
+        for row in range(col + 1, n):
+            if abs(M[row, col]) > best:
+                best = abs(M[row, col])
+                pivot = row
+        if not best > 0.0:          # also catches NaN
+            return False
+        if pivot != col:
+            for k in range(n):
+                M[col, k], M[pivot, k] = M[pivot, k], M[col, k]
+            x[col], x[pivot] = x[pivot], x[col]
+        inv = 1.0 / M[col, col]
+        for row in range(col + 1, n):
+            factor = M[row, col] * inv
+            if factor != 0.0:
+                for k in range(col, n):
+                    M[row, k] -= factor * M[col, k]
+                x[row] -= factor * x[col]
+    for row in range(n - 1, -1, -1):
+        acc = x[row]
+        for k in range(row + 1, n):
+            acc -= M[row, k] * x[k]
+        x[row] = acc / M[row, row]
+    return True
+
+
 class KinetostaticModel:
     """Kinetostatics of one robot, vectorized over its m cables.
 

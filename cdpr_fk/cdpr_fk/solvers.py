@@ -20,7 +20,7 @@ from scipy.optimize import least_squares
 
 from numba import njit
 
-from .kinetostatics import KinetostaticModel, evaluate_kernel
+from .kinetostatics import KinetostaticModel, evaluate_kernel, solve_small
 
 #: Loss at or below which a solve counts as converged. Loss 1e-12 bounds the
 #: length residuals by r * 1e-6 = 0.4 um and the wrench residuals by
@@ -190,6 +190,9 @@ def _newton_kernel(y, lengths_hat, wrench_n, use_com, params, max_iterations, lo
     J = np.empty((n, n))
     r_new = np.empty(n)
     J_new = np.empty((n, n))
+    step = np.zeros(n)
+    y_new = y.copy()
+    loss_new = np.inf
     evaluate_kernel(y[:6], y[6:], lengths_hat, wrench_n, use_com, params, True, r, J)
     loss = r @ r
     lam = damping
@@ -197,13 +200,8 @@ def _newton_kernel(y, lengths_hat, wrench_n, use_com, params, max_iterations, lo
     while it < max_iterations and loss > loss_tolerance and np.isfinite(loss):
         it += 1
         accepted = False
-        step = np.zeros(n)
-        ok = True
         # the full Newton step J d = -r, unless J is singular
-        if abs(np.linalg.det(J)) > 0.0:
-            step = np.linalg.solve(J, -r)
-        else:
-            ok = False
+        ok = solve_small(J, -r, step)
         if ok and np.all(np.isfinite(step)):
             y_new = y + step
             evaluate_kernel(y_new[:6], y_new[6:], lengths_hat, wrench_n, use_com, params, True,
@@ -219,7 +217,9 @@ def _newton_kernel(y, lengths_hat, wrench_n, use_com, params, max_iterations, lo
                 A = JTJ.copy()
                 for k in range(n):
                     A[k, k] += lam * scaling[k]
-                step = np.linalg.solve(A, -grad)
+                if not solve_small(A, -grad, step):
+                    lam *= 10.0
+                    continue
                 y_new = y + step
                 evaluate_kernel(y_new[:6], y_new[6:], lengths_hat, wrench_n, use_com, params,
                                 True, r_new, J_new)
@@ -518,3 +518,28 @@ def cold_start(model: KinetostaticModel, undeformed_lengths, wrench=None,
                                  f"{'stable' if best[3] > 0 else 'UNSTABLE'} one kept")
     result.min_hessian_eigenvalue = best[3]
     return result
+
+
+def warm_up(model: KinetostaticModel | None = None) -> float:
+    """Compile (or load from numba's on-disk cache) every kernel of the solve path.
+
+    The first call of a numba kernel in a process compiles it, several
+    seconds for all of them, or loads the cached machine code (~0.5 s). Nodes
+    call this before they subscribe, so no message waits for a compiler;
+    ``make venv`` calls it once so that the cache exists. Returns seconds taken.
+    """
+    from .robot import load_robot, packaged_robot_path
+    from .ufknn import UFKNN
+
+    started = time.perf_counter()
+    if model is None:
+        model = KinetostaticModel(load_robot(packaged_robot_path("craft_like_4c")))
+    pose = np.concatenate([model.exit_points[:, :2].mean(axis=0), [model.exit_points[:, 2].mean() - 1.5],
+                           np.zeros(3)])
+    tensions = initial_tensions(model, pose)
+    lengths = model.undeformed_lengths(pose, tensions)
+    for solver in (NewtonSolver(model), UFKNN(model, hidden_nodes=4),
+                   UFKNN(model, hidden_nodes=4, optimizer="sgd", max_iterations=2)):
+        solver.initialize(pose, tensions, lengths)
+    model.residuals_and_jacobian(pose, tensions, lengths, np.zeros(6))
+    return time.perf_counter() - started

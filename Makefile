@@ -1,0 +1,36 @@
+# cdpr_fk — bootstrap, tests, demo, benchmarks. Everything runs from .venv/.
+SHELL := /bin/bash
+PYTHON_BOOT := $(shell command -v python3.11 2>/dev/null || command -v python3)
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: venv kernels test demo bench clean-ws
+
+venv: $(STAMP)
+
+$(PY):
+	$(PYTHON_BOOT) -m venv $(VENV)
+
+$(STAMP): $(PY) requirements.txt cdpr_fk/setup.py cdpr_msgs_py/setup.py
+	$(PY) -m pip install -r requirements.txt
+	$(PY) -m pip install -e cdpr_msgs_py -e cdpr_fk
+	touch $(STAMP)
+
+# Compile the numba kernels (~20 s after a change of their source, < 1 s
+# otherwise) before any node starts, so no test waits for a compiler.
+kernels: venv
+	@$(PY) -c "from cdpr_fk.solvers import warm_up; print(f'numba kernels ready in {warm_up():.1f} s')"
+
+test: kernels
+	$(PY) -m pytest
+
+demo: kernels
+	$(PY) -m cdpr_fk.demo
+
+bench: kernels
+	$(PY) bench/paper_spiral.py
+	$(PY) bench/node_rate.py
+
+clean-ws:
+	rm -rf ros_ws/build ros_ws/install ros_ws/log

@@ -1,0 +1,535 @@
+"""fk_node (node name ``cdpr_fk``): online forward kinematics of a suspended CDPR.
+
+Subscribes ``joint_states`` (winch encoders, matched to cables by name) and
+``gravity_wrench``; publishes ``platform_pose``, ``cable_tensions`` and
+``/diagnostics`` (status ``cdpr_fk: solver``). See INTERFACE.md.
+
+Everything is built once at start-up (robot, model, solver, name map,
+message templates); per message the work is convert -> validate -> solve ->
+publish, in :class:`FkProcessor`, which has no rclpy node and is driven
+directly by the tests.
+"""
+from __future__ import annotations
+
+import inspect
+import math
+import sys
+from collections import Counter
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from sensor_msgs.msg import JointState
+
+from cdpr_msgs_py import conversions as cv
+from cdpr_msgs_py import qos, topics
+
+NODE_NAME = 'cdpr_fk'
+SOLVERS = ('ufknn', 'newton', 'lsq')
+OPTIMIZERS = ('lm', 'sgd')
+
+# Solve outcomes that publish nothing (counted beside the input rejections).
+FAIL_NO_EQUILIBRIUM = 'no_equilibrium'
+FAIL_SOLVER_ERROR = 'solver_error'
+
+#: parameter name -> (default, description). ``robot_description`` default is
+#: filled in at start-up (the packaged robot).
+PARAMETERS = {
+    'robot_description': ('', 'Robot description YAML (path); empty = the packaged craft_like_4c robot'),
+    'solver': ('ufknn', "Forward-kinematics solver: 'ufknn', 'newton' or 'lsq'"),
+    'ufknn.hidden_nodes': (160, 'UFKNN hidden-layer width (count)'),
+    'ufknn.optimizer': ('lm', "UFKNN training optimizer: 'lm' or 'sgd'"),
+    'ufknn.learning_rate': (1e-4, 'UFKNN sgd learning rate (dimensionless)'),
+    'ufknn.mu': (50.0, 'Weight mu of the wrench residuals in the loss, eq. 10 (dimensionless)'),
+    'ufknn.loss_threshold': (0.0, 'UFKNN stops training when the loss (eq. 10) is at or below this '
+                                  '(dimensionless); 0 = optimizer default (lm 1e-20, sgd 0.0015)'),
+    'ufknn.max_iterations': (0, 'UFKNN iteration cap per message (count); 0 = optimizer default '
+                                '(lm 50, sgd 20000)'),
+    'diagnostics_period': (1.0, 'Period of the /diagnostics status (s)'),
+    'stale_wrench_timeout': (1.0, 'Warn when the latest gravity_wrench stamp is older than the latest '
+                                  'joint_states stamp by more than this (s); 0 = never'),
+    'cold_start_after_failures': (5, 'Consecutive failed solves after which the warm start is '
+                                     're-seeded by a cold start (count)'),
+    'input_reliability': ('reliable', "joint_states subscription reliability: 'reliable' or 'best_effort'"),
+}
+
+
+class ConfigError(ValueError):
+    """A parameter value the node cannot run with (reported in one line)."""
+
+
+class RingBuffer:
+    """Fixed-size float ring buffer (solve times) with percentiles."""
+
+    def __init__(self, size: int = 1000):
+        self._data = np.zeros(size)
+        self._n = 0
+
+    def append(self, value: float) -> None:
+        self._data[self._n % len(self._data)] = value
+        self._n += 1
+
+    def __len__(self) -> int:
+        return min(self._n, len(self._data))
+
+    def percentile(self, q: float) -> float:
+        n = len(self)
+        return float(np.percentile(self._data[:n], q)) if n else math.nan
+
+
+def _solver_class(name: str):
+    from cdpr_fk import solvers
+    if name == 'newton':
+        return solvers.NewtonSolver
+    if name == 'lsq':
+        return solvers.LeastSquaresSolver
+    from cdpr_fk.ufknn import UFKNN
+    return UFKNN
+
+
+def solver_kwargs(name: str, settings: dict) -> dict:
+    """The ``ufknn.*`` settings the chosen solver's constructor accepts.
+
+    ``ufknn.*`` settings go to the UFKNN only (newton/lsq keep their own
+    defaults, tuned for them); ``loss_threshold`` maps to ``accept_loss`` if
+    the constructor names it that way.
+    """
+    if name != 'ufknn':
+        return {}
+    try:
+        params = inspect.signature(_solver_class(name).__init__).parameters
+    except (ImportError, AttributeError, ValueError, TypeError):
+        return dict(settings)
+    if any(p.kind == p.VAR_KEYWORD for p in params.values()):
+        return dict(settings)
+    out = {}
+    for key, value in settings.items():
+        if key in params:
+            out[key] = value
+        elif key == 'loss_threshold' and 'accept_loss' in params:
+            out['accept_loss'] = value
+    return out
+
+
+class FkProcessor:
+    """Message handling of fk_node without ROS spinning.
+
+    ``handle_joint_state(msg)`` returns ``(pose_msg, tension_msg)`` for an
+    accepted message or ``None``; ``handle_wrench(msg)`` stores a valid
+    wrench. The returned messages are preallocated templates, refilled by the
+    next call (publish them before handling the next message).
+
+    ``log(level, key, text)`` receives the events worth logging; ``key``
+    groups them for throttling (level: 'info', 'warn', 'error').
+    """
+
+    def __init__(self, robot, solver: str = 'ufknn', solver_settings: dict | None = None,
+                 mu: float = 50.0, initial_pose=None, cold_start_after_failures: int = 5,
+                 stale_wrench_timeout: float = 1.0,
+                 log: Callable[[str, str, str], None] | None = None):
+        from cdpr_fk.kinetostatics import KinetostaticModel
+        from cdpr_fk.solvers import make_solver
+        if solver not in SOLVERS:
+            raise ConfigError(f"parameter solver: {solver!r} is not one of {', '.join(SOLVERS)}")
+        self.robot = robot
+        self.model = KinetostaticModel(robot, mu=mu)
+        self.solver_name = solver
+        self.solver = make_solver(solver, self.model, **solver_kwargs(solver, solver_settings or {}))
+        if initial_pose is not None and len(initial_pose) > 0:
+            pose = np.asarray(initial_pose, dtype=float)
+            if pose.shape != (6,) or not np.isfinite(pose).all():
+                raise ConfigError('parameter initial_pose: expected 6 finite numbers '
+                                  '[x, y, z, roll, pitch, yaw] or [], got '
+                                  f'{list(initial_pose)}')
+            self.initial_pose = pose
+        else:
+            self.initial_pose = None
+        self.cold_start_after_failures = max(1, int(cold_start_after_failures))
+        self.stale_wrench_timeout = float(stale_wrench_timeout)
+        self._log = log or (lambda level, key, text: None)
+
+        self.cable_names = tuple(robot.cable_names)
+        self.matcher = cv.JointNameMatcher(robot.joint_names, self.cable_names)
+        self._offset = np.asarray(robot.length_offset, dtype=float)
+        self._per_unit = np.asarray(robot.length_per_unit, dtype=float)
+        # until a gravity_wrench arrives the solvers get wrench=None: the weight at the
+        # solved pose (= gravity_wrench() for a centre of mass at P); kept for reference
+        self.default_wrench = self.model.gravity_wrench()
+        self._wrench_buf = np.empty(6)
+        self.wrench: np.ndarray | None = None        # None: the robot's weight (gravity at the pose)
+        self.wrench_stamp_ns: int | None = None
+        self.pose_msg = PoseStamped()
+        self.pose_msg.header.frame_id = robot.base_frame
+        self.tension_msg = cv.make_tension_template(self.cable_names, robot.base_frame)
+
+        # statistics
+        self.messages_in = 0
+        self.messages_out = 0
+        self.wrenches_in = 0
+        self.rejected: Counter[str] = Counter()      # input rejections by reason
+        self.failed: Counter[str] = Counter()        # solves that published nothing, by status
+        self.stamp_backwards = 0
+        self.cold_starts = 0
+        self.consecutive_failures = 0
+        self.solve_times = RingBuffer(1000)
+        self.last_result = None                      # last FKResult (any outcome)
+        self.last_accepted = None                    # (FKResult, undeformed lengths, wrench)
+        self.last_error = ''
+        self.last_stamp_ns: int | None = None
+
+    # ------------------------------------------------------------- inputs
+    def handle_wrench(self, msg: WrenchStamped) -> bool:
+        """Store the wrench of a valid WrenchStamped; reject (and count) a non-finite one."""
+        self.wrenches_in += 1
+        w, rej = cv.wrench_stamped_to_array(msg, self._wrench_buf)
+        if rej is not None:
+            self._reject(rej)
+            return False
+        self.wrench = w.copy()
+        self.wrench_stamp_ns = cv.stamp_to_ns(msg.header.stamp)
+        return True
+
+    def handle_joint_state(self, msg: JointState):
+        """Convert -> validate -> solve; ``(pose_msg, tension_msg)`` or None."""
+        self.messages_in += 1
+        positions, rej = self.matcher.match(msg, 'position')
+        if rej is not None:
+            return self._reject(rej)
+        lengths = self._offset + self._per_unit * positions
+        rej = cv.check_undeformed_lengths(lengths, self.cable_names)
+        if rej is not None:
+            return self._reject(rej)
+        stamp = msg.header.stamp
+        ns = cv.stamp_to_ns(stamp)
+        if self.last_stamp_ns is not None and ns < self.last_stamp_ns:
+            self.stamp_backwards += 1
+            self._log('info', 'stamp_backwards',
+                      f'joint_states stamp went backwards by {(self.last_stamp_ns - ns) * 1e-9:.6f} s '
+                      '(replay restarted?); accepted')
+        self.last_stamp_ns = ns
+
+        result = self._solve(lengths, self.wrench)
+        if result is None:
+            return None
+        tensions = result.tensions
+        cv.pose_to_pose_stamped(result.pose, stamp, out=self.pose_msg)
+        cv.tensions_to_joint_state(self.cable_names, tensions, result.elongated_lengths, stamp,
+                                   out=self.tension_msg)
+        self.messages_out += 1
+        return self.pose_msg, self.tension_msg
+
+    # ------------------------------------------------------------- solving
+    def _reject(self, rej: cv.Rejection):
+        self.rejected[rej.reason] += 1
+        self.last_error = str(rej)
+        self._log('warn', rej.reason, f'rejected input: {rej}')
+        return None
+
+    def _fail(self, status: str, text: str):
+        self.failed[status] += 1
+        self.last_error = f'{status}: {text}'
+        self._log('warn', status, f'no pose published: {status}: {text}')
+
+    def _seed(self, lengths, wrench, use_initial_pose: bool):
+        """Initialize the solver (initial pose, else cold start); acceptable result or None."""
+        from cdpr_fk.solvers import cold_start
+        if use_initial_pose and self.initial_pose is not None:
+            result = self.solver.initialize(self.initial_pose, None, lengths, wrench)
+            self._record(result)
+            if result.acceptable:
+                return result
+            self._log('warn', 'initial_pose', f'initial_pose did not converge ({result.message}); '
+                                              'trying a cold start')
+        self.cold_starts += 1
+        cs = cold_start(self.model, lengths, wrench)
+        self._record(cs)
+        if not cs.acceptable:
+            self._fail(FAIL_NO_EQUILIBRIUM if not cs.converged else cs.status,
+                       f'cold start: {cs.message}')
+            return None
+        result = self.solver.initialize(cs.pose, cs.tensions, lengths, wrench)
+        self._record(result)
+        if result.acceptable:
+            self._log('info', 'cold_start', f'{self.solver_name} initialized by a cold start '
+                                            f'({cs.message})')
+            return result
+        self._log('warn', 'cold_start', f'{self.solver_name} did not reproduce the cold-start '
+                                        f'pose ({result.message}); publishing the cold start')
+        return cs
+
+    def _record(self, result) -> None:
+        self.last_result = result
+        if math.isfinite(result.solve_time):
+            self.solve_times.append(result.solve_time)
+
+    def _solve(self, lengths, wrench):
+        try:
+            with np.errstate(all='ignore'):   # bad inputs overflow; the result says so
+                if not self.solver.initialized:
+                    result = self._seed(lengths, wrench, use_initial_pose=True)
+                else:
+                    result = self._warm_solve(lengths, wrench)
+        except Exception as exc:  # a solver bug must not kill the node
+            self._fail(FAIL_SOLVER_ERROR, f'{type(exc).__name__}: {exc}')
+            return None
+        if result is None:
+            return None
+        if not result.acceptable:   # converged, finite pose and tensions, taut
+            self._fail(result.status, result.message)
+            return None
+        if not np.isfinite(result.elongated_lengths).all():
+            self._fail('non_finite', 'elongated lengths not finite')
+            return None
+        self.consecutive_failures = 0
+        self.last_accepted = (result, lengths.copy(), None if wrench is None else wrench.copy())
+        return result
+
+    def _warm_solve(self, lengths, wrench):
+        # The solvers keep their warm start unless a result is acceptable (a
+        # documented guarantee of cdpr_fk.solvers), so nothing is copied here.
+        result = self.solver.solve(lengths, wrench)
+        self._record(result)
+        if result.acceptable:
+            return result
+        self.consecutive_failures += 1
+        self._fail(result.status, result.message)
+        if self.consecutive_failures >= self.cold_start_after_failures:
+            self.consecutive_failures = 0
+            self._log('warn', 're_seed', f'{self.cold_start_after_failures} consecutive failed '
+                                         'solves: re-seeding by a cold start')
+            reseed = self._seed(lengths, wrench, use_initial_pose=False)
+            if reseed is not None:
+                # the failure of this message was counted; it is solved after all
+                self.failed[result.status] -= 1
+                if self.failed[result.status] <= 0:
+                    del self.failed[result.status]
+                return reseed
+        return None
+
+    # ------------------------------------------------------------- diagnostics
+    def wrench_is_stale(self) -> bool:
+        if self.stale_wrench_timeout <= 0 or self.wrench_stamp_ns is None or self.last_stamp_ns is None:
+            return False
+        return (self.last_stamp_ns - self.wrench_stamp_ns) * 1e-9 > self.stale_wrench_timeout
+
+    def diagnostic_status(self, hardware_id: str = '') -> DiagnosticStatus:
+        """The ``cdpr_fk: solver`` status (stability computed here, not per message)."""
+        from cdpr_fk.solvers import stability_eigenvalue
+        st = DiagnosticStatus()
+        st.name = topics.FK_DIAGNOSTIC_NAME
+        st.hardware_id = hardware_id or self.robot.name
+        res = self.last_result
+        stability = math.nan
+        if self.last_accepted is not None:
+            acc, la, w = self.last_accepted
+            stability = acc.min_hessian_eigenvalue
+            if not math.isfinite(stability):
+                try:
+                    stability = float(stability_eigenvalue(self.model, acc.pose, la, w))
+                except Exception:  # diagnostics must never fail
+                    stability = math.nan
+                acc.min_hessian_eigenvalue = stability
+        rejected_total = sum(self.rejected.values())
+        failed_total = sum(self.failed.values())
+        stale = self.wrench_is_stale()
+        values = [
+            ('solver', self.solver_name),
+            ('robot', self.robot.name),
+            ('converged', str(bool(res is not None and res.converged)).lower()),
+            ('last status', res.status if res is not None else 'no message yet'),
+            ('iterations', str(res.iterations) if res is not None else '0'),
+            ('loss', f'{res.loss:.3e}' if res is not None else 'nan'),
+            ('solve time p50 (ms)', f'{self.solve_times.percentile(50) * 1e3:.3f}'),
+            ('solve time p99 (ms)', f'{self.solve_times.percentile(99) * 1e3:.3f}'),
+            ('messages in', str(self.messages_in)),
+            ('messages out', str(self.messages_out)),
+            ('messages rejected', str(rejected_total)),
+            ('solves failed', str(failed_total)),
+            ('wrenches in', str(self.wrenches_in)),
+            ('wrench source', 'gravity_wrench topic' if self.wrench is not None
+             else 'robot weight (no gravity_wrench yet)'),
+            ('stamp went backwards', str(self.stamp_backwards)),
+            ('cold starts', str(self.cold_starts)),
+            ('stability (min Hessian eigenvalue)', f'{stability:.6g}'),
+            ('stable', str(bool(stability > 0)).lower() if math.isfinite(stability) else 'unknown'),
+            ('last error', self.last_error),
+        ]
+        for reason in cv.REJECTION_REASONS:
+            values.append((f'rejected {reason}', str(self.rejected.get(reason, 0))))
+        for reason, count in sorted(self.rejected.items()):
+            if reason not in cv.REJECTION_REASONS:
+                values.append((f'rejected {reason}', str(count)))
+        for status, count in sorted(self.failed.items()):
+            values.append((f'failed {status}', str(count)))
+        values.append(('stale wrench', str(stale).lower()))
+        st.values = [KeyValue(key=k, value=v) for k, v in values]
+
+        level, message = DiagnosticStatus.OK, 'ok'
+        if self.messages_in == 0:
+            level, message = DiagnosticStatus.OK, 'waiting for joint_states'
+        elif self.messages_out == 0:
+            level, message = DiagnosticStatus.WARN, 'no pose published yet'
+        elif res is not None and not res.acceptable:
+            level, message = DiagnosticStatus.WARN, f'last solve failed: {res.status}'
+        if math.isfinite(stability) and stability <= 0:
+            level, message = DiagnosticStatus.WARN, 'last pose is not a stable equilibrium'
+        if stale:
+            level = max(level, DiagnosticStatus.WARN)
+            message = (message + '; ' if message != 'ok' else '') + 'stale gravity_wrench'
+        if rejected_total and level == DiagnosticStatus.OK:
+            message = f'ok ({rejected_total} inputs rejected)'
+        st.level = level
+        st.message = message
+        return st
+
+
+# ----------------------------------------------------------------------- node
+def _make_node_class():
+    from rcl_interfaces.msg import ParameterDescriptor
+    from rclpy.clock import Clock, ClockType
+    from rclpy.exceptions import ParameterUninitializedException
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+
+    class FkNode(Node):
+        def __init__(self):
+            super().__init__(NODE_NAME)
+            from cdpr_fk.robot import load_robot, packaged_robot_path
+            self._loggers = {}
+            for name, (default, text) in PARAMETERS.items():
+                if name == 'robot_description':
+                    default = str(packaged_robot_path())
+                self.declare_parameter(name, default, ParameterDescriptor(description=text))
+            self.declare_parameter(
+                'initial_pose', Parameter.Type.DOUBLE_ARRAY,
+                ParameterDescriptor(description='Initial pose [x, y, z, roll, pitch, yaw] (m, rad); '
+                                                'empty = cold start'))
+            p = {name: self.get_parameter(name).value for name in PARAMETERS}
+            try:
+                initial = self.get_parameter('initial_pose').value
+            except ParameterUninitializedException:   # not set, or [] in a params file
+                initial = []
+            if initial is None or isinstance(initial, str) and initial.strip() in ('', '[]'):
+                initial = []
+            if isinstance(initial, (int, float)):
+                raise ConfigError(f'parameter initial_pose: expected 6 numbers, got {initial!r}')
+            path = p['robot_description'] or str(packaged_robot_path())
+            if p['ufknn.optimizer'] not in OPTIMIZERS:
+                raise ConfigError(f"parameter ufknn.optimizer: {p['ufknn.optimizer']!r} is not one of "
+                                  f"{', '.join(OPTIMIZERS)}")
+            if not p['diagnostics_period'] > 0:
+                raise ConfigError('parameter diagnostics_period must be > 0 s')
+            robot = load_robot(Path(path).expanduser())
+            settings = {
+                'hidden_nodes': int(p['ufknn.hidden_nodes']),
+                'optimizer': p['ufknn.optimizer'],
+                'learning_rate': float(p['ufknn.learning_rate']),
+            }
+            if float(p['ufknn.loss_threshold']) > 0:
+                settings['loss_threshold'] = float(p['ufknn.loss_threshold'])
+            if int(p['ufknn.max_iterations']) > 0:
+                settings['max_iterations'] = int(p['ufknn.max_iterations'])
+            try:
+                initial = [float(v) for v in initial]
+            except (TypeError, ValueError):
+                raise ConfigError(f'parameter initial_pose: expected 6 numbers, got {initial!r}') from None
+            self.processor = FkProcessor(
+                robot, solver=p['solver'], solver_settings=settings, mu=float(p['ufknn.mu']),
+                initial_pose=initial, cold_start_after_failures=int(p['cold_start_after_failures']),
+                stale_wrench_timeout=float(p['stale_wrench_timeout']), log=self._log)
+            # compile or load the numba kernels now, not on the first message
+            from cdpr_fk.solvers import warm_up
+            warm_up_s = warm_up(self.processor.model)
+            try:
+                in_qos = qos.sensor_input(p['input_reliability'])
+            except ValueError as exc:
+                raise ConfigError(f'parameter input_reliability: {exc}') from None
+
+            self.pose_pub = self.create_publisher(PoseStamped, topics.PLATFORM_POSE, qos.OUTPUT)
+            self.tension_pub = self.create_publisher(JointState, topics.CABLE_TENSIONS, qos.OUTPUT)
+            self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)
+            self.create_subscription(WrenchStamped, topics.GRAVITY_WRENCH, self._on_wrench,
+                                     qos.WRENCH_INPUT)
+            self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_state, in_qos)
+            self._diag_msg = DiagnosticArray()
+            # steady clock: diagnostics keep coming while /clock is paused
+            self.create_timer(float(p['diagnostics_period']), self._publish_diagnostics,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+            initial_txt = 'cold start' if self.processor.initial_pose is None else \
+                f'initial pose {self.processor.initial_pose.tolist()}'
+            self.get_logger().info(
+                f"cdpr_fk ready: robot '{robot.name}' ({robot.num_cables} cables, {robot.source}), "
+                f"solver {p['solver']}, {initial_txt}, input {self.resolve_topic_name(topics.JOINT_STATES)}, "
+                f"kernels ready in {warm_up_s:.2f} s")
+
+        def _log(self, level: str, key: str, text: str) -> None:
+            # one logger object per key: rclpy throttles per logger and call site
+            logger = self._loggers.get(key)
+            if logger is None:
+                from rclpy.logging import get_logger
+                logger = self._loggers[key] = get_logger(self.get_logger().name)
+            if level == 'info':
+                logger.info(text, throttle_duration_sec=2.0)
+            elif level == 'error':
+                logger.error(text, throttle_duration_sec=2.0)
+            else:
+                logger.warning(text, throttle_duration_sec=2.0)
+
+        def _on_wrench(self, msg: WrenchStamped) -> None:
+            self.processor.handle_wrench(msg)
+
+        def _on_joint_state(self, msg: JointState) -> None:
+            out = self.processor.handle_joint_state(msg)
+            if out is not None:
+                self.pose_pub.publish(out[0])
+                self.tension_pub.publish(out[1])
+
+        def _publish_diagnostics(self) -> None:
+            msg = self._diag_msg
+            msg.header.stamp = self.get_clock().now().to_msg()
+            msg.status = [self.processor.diagnostic_status()]
+            self.diag_pub.publish(msg)
+
+    return FkNode
+
+
+def main(args=None) -> int:
+    import rclpy
+    from rclpy.exceptions import ParameterException
+    from rclpy.executors import ExternalShutdownException
+
+    from cdpr_fk.robot import RobotFileError
+
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        try:
+            node = _make_node_class()()
+        except (RobotFileError, ConfigError, ParameterException) as exc:
+            code = 1
+            rclpy.logging.get_logger(NODE_NAME).error(f'cdpr_fk: error: {exc}')
+        except (ValueError, TypeError) as exc:   # e.g. a solver setting out of range
+            code = 1
+            rclpy.logging.get_logger(NODE_NAME).error(
+                f'cdpr_fk: error: bad configuration: {type(exc).__name__}: {exc}')
+        if node is not None:
+            rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            try:
+                node.destroy_node()
+            except Exception:
+                pass
+        rclpy.try_shutdown()
+    if code:
+        sys.exit(code)
+    return 0
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,341 @@
+"""Scoring and report of FK estimates against ground truth (no rclpy).
+
+compare_node collects matched samples and calls these functions. Errors are
+``estimate - truth``: positions in mm (the reported statistic is the
+Euclidean norm), roll/pitch/yaw in degrees wrapped to [-180, 180),
+tensions in N per cable, cable lengths in mm per cable. ``mean`` and ``max``
+are over absolute values; ``rms`` of the position error norm.
+"""
+from __future__ import annotations
+
+import bisect
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+AXES = ('roll', 'pitch', 'yaw')
+
+
+def wrap_angle(a):
+    """Wrap angles (rad) to [-pi, pi)."""
+    return (np.asarray(a, dtype=np.float64) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@dataclass
+class Samples:
+    """Matched samples, one row per pose pair (arrays of equal length N).
+
+    ``est_tensions`` / ``true_tensions`` / length arrays are (N, m) with NaN
+    where that sample has no value (no tension pair, or no robot model).
+    """
+
+    stamps: np.ndarray                      # (N,) s
+    est_poses: np.ndarray                   # (N, 6) [x y z roll pitch yaw] m, rad
+    true_poses: np.ndarray                  # (N, 6)
+    cable_names: tuple = ()
+    est_tensions: np.ndarray | None = None  # (N, m) N
+    true_tensions: np.ndarray | None = None
+    est_lengths: np.ndarray | None = None   # (N, m) m, elongated, from the estimated pose
+    true_lengths: np.ndarray | None = None  # (N, m) m, elongated, from the true pose
+
+    def __post_init__(self):
+        self.stamps = np.asarray(self.stamps, dtype=np.float64).reshape(-1)
+        n = self.stamps.shape[0]
+        self.est_poses = np.asarray(self.est_poses, dtype=np.float64).reshape(n, 6)
+        self.true_poses = np.asarray(self.true_poses, dtype=np.float64).reshape(n, 6)
+        self.cable_names = tuple(self.cable_names)
+        m = len(self.cable_names)
+        for name in ('est_tensions', 'true_tensions', 'est_lengths', 'true_lengths'):
+            v = getattr(self, name)
+            if v is None:
+                v = np.full((n, m), np.nan)
+            setattr(self, name, np.asarray(v, dtype=np.float64).reshape(n, m))
+
+    @property
+    def n(self) -> int:
+        return int(self.stamps.shape[0])
+
+
+@dataclass
+class Errors:
+    position_mm: np.ndarray       # (N, 3) est - true
+    position_norm_mm: np.ndarray  # (N,)
+    orientation_deg: np.ndarray   # (N, 3) wrapped est - true
+    tension_N: np.ndarray         # (N, m) NaN where unknown
+    length_mm: np.ndarray         # (N, m) NaN where unknown
+
+
+def compute_errors(s: Samples) -> Errors:
+    dp = (s.est_poses[:, :3] - s.true_poses[:, :3]) * 1e3
+    do = np.degrees(wrap_angle(s.est_poses[:, 3:6] - s.true_poses[:, 3:6]))
+    return Errors(position_mm=dp,
+                  position_norm_mm=np.linalg.norm(dp, axis=1) if len(dp) else np.zeros(0),
+                  orientation_deg=do,
+                  tension_N=s.est_tensions - s.true_tensions,
+                  length_mm=(s.est_lengths - s.true_lengths) * 1e3)
+
+
+def _stat(values, rms: bool = False) -> dict | None:
+    """{mean, max} (and rms) of |values| over the finite entries; None when there are none."""
+    v = np.abs(np.asarray(values, dtype=np.float64).ravel())
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return None
+    out = {'mean': float(v.mean())}
+    if rms:
+        out['rms'] = float(np.sqrt(np.mean(v * v)))
+    out['max'] = float(v.max())
+    return out
+
+
+def _zero_stat(rms: bool = False) -> dict:
+    return {'mean': 0.0, 'rms': 0.0, 'max': 0.0} if rms else {'mean': 0.0, 'max': 0.0}
+
+
+def compute_summary(s: Samples, unmatched_fk: int = 0, unmatched_ground_truth: int = 0,
+                    load_cells_seen: bool | None = None, extra: dict | None = None) -> dict:
+    """The summary.json mapping (INTERFACE keys first, then per-cable details).
+
+    ``tension_error_N`` is None when no load-cell (ground-truth tension) value
+    reached any sample (or ``load_cells_seen`` is False).
+    ``cable_length_error_mm`` is None without robot model lengths.
+    """
+    e = compute_errors(s)
+    summary: dict = {
+        'samples': s.n,
+        'unmatched_fk': int(unmatched_fk),
+        'unmatched_ground_truth': int(unmatched_ground_truth),
+        'position_error_mm': _stat(e.position_norm_mm, rms=True) or _zero_stat(rms=True),
+        'orientation_error_deg': {
+            ax: (_stat(e.orientation_deg[:, i]) or _zero_stat()) for i, ax in enumerate(AXES)},
+    }
+    has_truth_tension = bool(np.isfinite(s.true_tensions).any())
+    if load_cells_seen is False or not has_truth_tension:
+        summary['tension_error_N'] = None
+    else:
+        summary['tension_error_N'] = _stat(e.tension_N) or None
+    summary['position_error_axes_mm'] = {
+        ax: (_stat(e.position_mm[:, i]) or _zero_stat()) for i, ax in enumerate('xyz')}
+    summary['tension_error_per_cable_N'] = (
+        None if summary['tension_error_N'] is None else
+        {name: _stat(e.tension_N[:, j]) for j, name in enumerate(s.cable_names)})
+    summary['tension_samples'] = int(np.isfinite(e.tension_N).all(axis=1).sum()) \
+        if s.cable_names else 0
+    length = _stat(e.length_mm)
+    summary['cable_length_error_mm'] = None if length is None else {
+        **length,
+        'per_cable': {name: _stat(e.length_mm[:, j]) for j, name in enumerate(s.cable_names)}}
+    if s.n:
+        summary['time_span_s'] = [float(s.stamps.min()), float(s.stamps.max())]
+    if extra:
+        summary.update(extra)
+    return summary
+
+
+# ---------------------------------------------------------------------------
+# files
+def write_csv(path: str | Path, s: Samples) -> Path:
+    """samples.csv: one row per matched sample, estimate, truth and error columns."""
+    e = compute_errors(s)
+    path = Path(path)
+    names = list(s.cable_names)
+    header = (['stamp_s']
+              + [f'est_{k}' for k in ('x', 'y', 'z', 'roll', 'pitch', 'yaw')]
+              + [f'true_{k}' for k in ('x', 'y', 'z', 'roll', 'pitch', 'yaw')]
+              + ['err_x_mm', 'err_y_mm', 'err_z_mm', 'err_pos_mm',
+                 'err_roll_deg', 'err_pitch_deg', 'err_yaw_deg']
+              + [f'est_tension_{n}_N' for n in names] + [f'true_tension_{n}_N' for n in names]
+              + [f'err_tension_{n}_N' for n in names] + [f'err_length_{n}_mm' for n in names])
+    with open(path, 'w', newline='') as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        for i in range(s.n):
+            row = ([s.stamps[i]] + list(s.est_poses[i]) + list(s.true_poses[i])
+                   + list(e.position_mm[i]) + [e.position_norm_mm[i]] + list(e.orientation_deg[i])
+                   + list(s.est_tensions[i]) + list(s.true_tensions[i])
+                   + list(e.tension_N[i]) + list(e.length_mm[i]))
+            w.writerow(['' if (isinstance(v, float) and math.isnan(v)) else repr(float(v))
+                        for v in row])
+    return path
+
+
+def write_figures(report_dir: str | Path, s: Samples) -> list[Path]:
+    """PNG figures in the spirit of the paper's Fig. 11 (errors along the trajectory)."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    report_dir = Path(report_dir)
+    e = compute_errors(s)
+    t = s.stamps - s.stamps[0] if s.n else s.stamps
+    out = []
+
+    def save(fig, name):
+        p = report_dir / name
+        fig.tight_layout()
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        out.append(p)
+
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    for i, k in enumerate('xyz'):
+        ax.plot(t, e.position_mm[:, i], lw=0.8, label=f'e_{k}')
+    ax.plot(t, e.position_norm_mm, 'k', lw=1.2, label='|e_p|')
+    ax.set_xlabel('time (s)')
+    ax.set_ylabel('position error (mm)')
+    ax.set_title('Position error (estimate - ground truth)')
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc='upper right', fontsize=8)
+    save(fig, 'position_error.png')
+
+    fig, axs = plt.subplots(3, 1, figsize=(8, 6), sharex=True)
+    for i, axn in enumerate(AXES):
+        axs[i].plot(t, e.orientation_deg[:, i], lw=0.8)
+        axs[i].set_ylabel(f'{axn} (deg)')
+        axs[i].grid(True, alpha=0.3)
+    axs[0].set_title('Orientation error (estimate - ground truth)')
+    axs[-1].set_xlabel('time (s)')
+    save(fig, 'orientation_error.png')
+
+    if np.isfinite(e.tension_N).any():
+        fig, ax = plt.subplots(figsize=(8, 3.5))
+        for j, name in enumerate(s.cable_names):
+            ax.plot(t, e.tension_N[:, j], lw=0.8, label=name)
+        ax.set_xlabel('time (s)')
+        ax.set_ylabel('tension error (N)')
+        ax.set_title('Cable tension error (estimate - load cell)')
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc='upper right', fontsize=8)
+        save(fig, 'tension_error.png')
+
+    if np.isfinite(e.length_mm).any():
+        fig, ax = plt.subplots(figsize=(8, 3.5))
+        for j, name in enumerate(s.cable_names):
+            ax.plot(t, e.length_mm[:, j], lw=0.8, label=name)
+        ax.set_xlabel('time (s)')
+        ax.set_ylabel('cable length error (mm)')
+        ax.set_title('Elongated cable length error (IK of estimate - IK of ground truth)')
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc='upper right', fontsize=8)
+        save(fig, 'cable_length_error.png')
+    return out
+
+
+def format_table(summary: dict) -> str:
+    """Human-readable error table of a summary."""
+    def f(v, unit):
+        if v is None:
+            return '-'
+        return f'{v:.4f} {unit}' if (v == 0 or 1e-3 <= abs(v) < 1e5) else f'{v:.3e} {unit}'
+    lines = [f"samples: {summary['samples']}   unmatched FK: {summary['unmatched_fk']}   "
+             f"unmatched ground truth: {summary['unmatched_ground_truth']}",
+             f"{'error':<26}{'mean':>16}{'rms':>16}{'max':>16}"]
+    p = summary['position_error_mm']
+    lines.append(f"{'position':<26}{f(p['mean'], 'mm'):>16}{f(p.get('rms'), 'mm'):>16}"
+                 f"{f(p['max'], 'mm'):>16}")
+    for ax in AXES:
+        o = summary['orientation_error_deg'][ax]
+        lines.append(f"{ax:<26}{f(o['mean'], 'deg'):>16}{'':>16}{f(o['max'], 'deg'):>16}")
+    t = summary.get('tension_error_N')
+    if t is None:
+        lines.append(f"{'tension':<26}{'(no load-cell data)':>48}")
+    else:
+        lines.append(f"{'tension (all cables)':<26}{f(t['mean'], 'N'):>16}{'':>16}"
+                     f"{f(t['max'], 'N'):>16}")
+        for name, st in (summary.get('tension_error_per_cable_N') or {}).items():
+            if st:
+                lines.append(f"{'  ' + name:<26}{f(st['mean'], 'N'):>16}{'':>16}"
+                             f"{f(st['max'], 'N'):>16}")
+    c = summary.get('cable_length_error_mm')
+    if c is not None:
+        lines.append(f"{'cable length (all)':<26}{f(c['mean'], 'mm'):>16}{'':>16}"
+                     f"{f(c['max'], 'mm'):>16}")
+    return '\n'.join(lines)
+
+
+def write_report(report_dir: str | Path, s: Samples, summary: dict) -> dict:
+    """Write summary.json, samples.csv and the figures; returns {kind: path}."""
+    report_dir = Path(report_dir)
+    report_dir.mkdir(parents=True, exist_ok=True)
+    paths: dict = {}
+    paths['samples_csv'] = write_csv(report_dir / 'samples.csv', s)
+    paths['figures'] = write_figures(report_dir, s) if s.n else []
+    summary = dict(summary)
+    summary['files'] = {'samples_csv': 'samples.csv',
+                        'figures': [p.name for p in paths['figures']]}
+    p = report_dir / 'summary.json'
+    tmp = p.with_suffix('.json.part')
+    tmp.write_text(json.dumps(summary, indent=2, allow_nan=False) + '\n')
+    tmp.replace(p)
+    paths['summary_json'] = p
+    return paths
+
+
+# ---------------------------------------------------------------------------
+# pairing by stamp (pure, used by compare_node)
+class StampMatcher:
+    """Pair two streams by time stamp within a tolerance (ns).
+
+    ``add_a`` / ``add_b`` return the matched (a, b) payload pair or None when the
+    item waits for its partner (closest pending stamp within the tolerance;
+    equal stamps pair first-in first-out, so a replay loop repeating stamps
+    still pairs). Left-over items are the unmatched ones: nothing is dropped.
+    """
+
+    def __init__(self, tolerance_ns: int):
+        self.tol = max(0, int(tolerance_ns))
+        self._keys = ([], [])                 # sorted pending stamps of a and b
+        self._items = ({}, {})                # stamp -> list of payloads
+
+    def _add(self, side: int, stamp: int, payload):
+        other = 1 - side
+        keys, items = self._keys[other], self._items[other]
+        i = bisect.bisect_left(keys, stamp - self.tol)
+        best = None
+        while i < len(keys) and keys[i] <= stamp + self.tol:
+            if best is None or abs(keys[i] - stamp) < abs(keys[best] - stamp):
+                best = i
+            i += 1
+        if best is None:
+            k = self._keys[side]
+            lst = self._items[side].setdefault(stamp, [])
+            if not lst:
+                bisect.insort(k, stamp)
+            lst.append(payload)
+            return None
+        key = keys[best]
+        lst = items[key]
+        partner = lst.pop(0)
+        if not lst:
+            del items[key]
+            keys.pop(best)
+        return (payload, partner) if side == 0 else (partner, payload)
+
+    def add_a(self, stamp: int, payload):
+        return self._add(0, int(stamp), payload)
+
+    def add_b(self, stamp: int, payload):
+        return self._add(1, int(stamp), payload)
+
+    def pending(self, side: int) -> list:
+        return [p for k in self._keys[side] for p in self._items[side][k]]
+
+    @property
+    def unmatched_a(self) -> int:
+        return sum(len(v) for v in self._items[0].values())
+
+    @property
+    def unmatched_b(self) -> int:
+        return sum(len(v) for v in self._items[1].values())
+
+
+def tensions_by_name(names: Sequence[str], values: Sequence[float],
+                     cable_names: Sequence[str]) -> np.ndarray:
+    """Values ordered as ``cable_names`` (NaN for a cable that is missing)."""
+    d = dict(zip(names, values))
+    return np.array([float(d.get(n, np.nan)) for n in cable_names])

@@ -1,0 +1,54 @@
+# Parameters of fk_node (node name cdpr_fk), usually run in namespace /cdpr:
+#   ros2 run cdpr_fk fk_node --ros-args -r __ns:=/cdpr --params-file fk_node.yaml
+# Every value below is the default. Units are SI (m, rad, N, s).
+/**:
+  ros__parameters:
+    # Path of the robot description YAML (see INTERFACE.md). Empty string or
+    # unset = the packaged CRAFT-like 4-cable robot (cdpr_fk/robots/craft_like_4c.yaml).
+    # A bad file stops the node with one error line naming the file and key.
+    robot_description: ""
+
+    # Forward-kinematics solver: "ufknn" (unsupervised FK neural network,
+    # warm-started per message), "newton" (damped Newton on the kinetostatic
+    # equations) or "lsq" (scipy least squares).
+    solver: ufknn
+
+    # UFKNN settings. mu also weights the loss of newton/lsq; the other keys
+    # apply to the ufknn solver only.
+    ufknn:
+      # Hidden-layer width of the network (count). Default 160.
+      hidden_nodes: 160
+      # Training optimizer: "lm" (Levenberg-Marquardt) or "sgd". Default lm.
+      optimizer: lm
+      # Learning rate of the sgd optimizer (dimensionless). Default 1.0e-4.
+      learning_rate: 1.0e-4
+      # Weight mu of the wrench residuals in the loss (eq. 10, dimensionless). Default 50.0.
+      mu: 50.0
+      # Training stops when the loss (eq. 10) is at or below this (dimensionless).
+      # 0.0 = the optimizer's default: 1.0e-20 for lm, 0.0015 for sgd (paper, Table 1).
+      # A solve is published only if its loss is <= max(this, 1.0e-14). Default 0.0.
+      loss_threshold: 0.0
+      # Training iteration cap per message (count). 0 = the optimizer's default:
+      # 50 for lm, 20000 for sgd. Default 0.
+      max_iterations: 0
+
+    # Pose guess [x, y, z, roll, pitch, yaw] (m, rad) for the first message.
+    # Empty = cold start: the node finds the stable, taut equilibrium itself.
+    initial_pose: []
+
+    # Period of the /diagnostics status "cdpr_fk: solver" (s). Default 1.0.
+    diagnostics_period: 1.0
+
+    # Diagnostics warn when the latest gravity_wrench is older than this,
+    # measured in message stamps against the latest joint_states (s).
+    # 0 = never warn. Until the first wrench the robot file's weight is used.
+    stale_wrench_timeout: 1.0
+
+    # Consecutive failed solves (no converged, taut pose) after which the warm
+    # start is re-seeded by a cold start (count). Default 5.
+    cold_start_after_failures: 5
+
+    # Reliability of the joint_states subscription: "reliable" (default; what
+    # replay_node publishes, nothing dropped at 1 kHz) or "best_effort" (needed
+    # for drivers publishing with SensorDataQoS).
+    input_reliability: reliable

@@ -1,0 +1,131 @@
+"""replay_node at topic level: timing, topic filter, /clock, bad files, SIGINT."""
+import signal
+import subprocess
+import time
+
+import pytest
+from geometry_msgs.msg import PoseStamped
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from harness import ros_client, ros_environment, start_node, stop_node, wait_for
+
+from cdpr_msgs_py import mcap_io
+
+pytestmark = pytest.mark.ros
+
+T0 = 1_700_000_000 * 10**9
+PERIOD = 50_000_000          # 20 Hz
+N = 41                       # 2.0 s of recording
+
+
+def _write(path, n=N, period=PERIOD):
+    with mcap_io.McapWriter(path) as w:
+        for k in range(n):
+            t = T0 + k * period
+            js = JointState()
+            js.header.stamp.sec, js.header.stamp.nanosec = divmod(t, 10**9)
+            js.name, js.position = ['winch_1'], [float(k)]
+            w.add('/cdpr/joint_states', js, t)
+            p = PoseStamped()
+            p.header.stamp = js.header.stamp
+            p.pose.position.x = float(k)
+            w.add('/laser_tracker/pose', p, t)
+    return path
+
+
+@pytest.fixture(scope='module')
+def bag(tmp_path_factory):
+    return _write(tmp_path_factory.mktemp('replay') / 'small.mcap')
+
+
+def _replay(bag, *params, env):
+    args = ['--ros-args', '-p', f'bag:={bag}']
+    for p in params:
+        args += ['-p', p]
+    return start_node('replay_node', args, env=env)
+
+
+def _run_and_collect(bag, params, topics=('/cdpr/joint_states', '/laser_tracker/pose'),
+                     clock=False):
+    """Subscribe, replay, return ({topic: [(arrival monotonic, msg)]}, clocks, rc, output)."""
+    got = {t: [] for t in topics}
+    clocks = []
+    with ros_environment() as env, ros_client() as (node, spin):
+        types = {'/cdpr/joint_states': JointState, '/laser_tracker/pose': PoseStamped}
+        for t in topics:
+            node.create_subscription(types[t], t, lambda m, t=t: got[t].append((time.monotonic(), m)),
+                                     1000)
+        if clock:
+            node.create_subscription(Clock, '/clock', clocks.append, 1000)
+        proc = _replay(bag, *params, env=env)
+        assert wait_for(lambda: proc.poll() is not None, 30.0, spin=spin)
+        wait_for(lambda: False, 0.5, spin=spin)  # drain
+        rc, out = stop_node(proc)
+    return got, clocks, rc, out
+
+
+@pytest.mark.parametrize('rate', [1.0, 2.0])
+def test_rate_sets_duration_and_everything_arrives(bag, rate):
+    got, _, rc, out = _run_and_collect(bag, [f'rate:={rate}', 'clock:=false'])
+    assert rc == 0, out
+    assert 'Traceback' not in out and 'replay finished' in out
+    js = got['/cdpr/joint_states']
+    assert len(js) == N and len(got['/laser_tracker/pose']) == N
+    assert [m.position[0] for _, m in js] == [float(k) for k in range(N)]   # order kept
+    span = js[-1][0] - js[0][0]
+    expected = (N - 1) * PERIOD * 1e-9 / rate
+    assert expected * 0.7 <= span <= expected * 1.3, (span, expected)
+
+
+def test_rate_zero_topics_filter_and_clock(bag):
+    got, clocks, rc, out = _run_and_collect(
+        bag, ['rate:=0', 'topics:=[/laser_tracker/pose]', 'wait_for_subscribers:=10.0'],
+        clock=True)
+    assert rc == 0, out
+    assert len(got['/laser_tracker/pose']) == N
+    assert got['/cdpr/joint_states'] == []
+    stamps = [c.clock.sec * 10**9 + c.clock.nanosec for c in clocks]
+    assert stamps and stamps == sorted(stamps)
+    assert stamps[-1] == T0 + (N - 1) * PERIOD
+    assert set(stamps) <= {T0 + k * PERIOD for k in range(N)}
+
+
+def test_bad_files_one_error_line_nonzero_exit(tmp_path, bag):
+    truncated = tmp_path / 'truncated.mcap'
+    truncated.write_bytes(bag.read_bytes()[:1500])
+    text = tmp_path / 'notes.mcap'
+    text.write_text('this is not MCAP\n')
+    alien = tmp_path / 'alien.mcap'
+    from mcap.writer import Writer
+    with open(alien, 'wb') as f:
+        w = Writer(f)
+        w.start('ros2', 'test')
+        sid = w.register_schema('alien_msgs/msg/Probe', 'ros2msg', b'float64 x')
+        cid = w.register_channel('/alien', 'cdr', sid)
+        w.add_message(cid, log_time=1, data=bytes(12), publish_time=1)
+        w.finish()
+    cases = [(tmp_path / 'missing.mcap', 'not found'), (truncated, 'truncated'),
+             (text, 'not an MCAP'), (alien, 'alien_msgs/msg/Probe')]
+    with ros_environment() as env:
+        for path, what in cases:
+            proc = _replay(path, env=env)
+            out, _ = proc.communicate(timeout=30)
+            lines = [ln for ln in out.splitlines() if ln.strip()]
+            assert proc.returncode != 0, out
+            assert 'Traceback' not in out
+            assert len(lines) == 1, out
+            assert str(path) in lines[0] and what in lines[0] and 'error' in lines[0]
+
+
+def test_sigint_mid_run_exits_cleanly(tmp_path):
+    long_bag = _write(tmp_path / 'long.mcap', n=200, period=100_000_000)   # 20 s
+    with ros_environment() as env:
+        proc = _replay(long_bag, 'wait_for_subscribers:=0', env=env)
+        time.sleep(2.5)
+        assert proc.poll() is None
+        t = time.monotonic()
+        rc, out = stop_node(proc, timeout=10)
+        assert time.monotonic() - t < 5.0
+    assert rc == 0, out
+    assert 'Traceback' not in out
