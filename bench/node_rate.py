@@ -4,9 +4,11 @@
 For each rate a fresh fk_node (namespace /cdpr, cold start) is fed a
 simulated spiral (the platform moving at 0.25 m/s) for ``--seconds``; the
 benchmark records, per message, the time from publishing the JointState to
-receiving its PoseStamped (same process, same monotonic clock, matched by
-stamp), and reads the node's own solve-time percentiles from /diagnostics,
-its CPU time and resident memory from /proc. A final long run at 1 kHz
+receiving its PoseStamped (publisher and receiver are two processes sharing
+CLOCK_MONOTONIC; messages matched by stamp), and reads the node's own
+solve-time percentiles from /diagnostics, its CPU time and resident memory
+from /proc. By default fk_node is pinned to CPU 1 and the benchmark's two
+processes to CPU 0 (``--no-pin`` to let the scheduler place them). A final long run at 1 kHz
 (``--soak-messages``, default 1e5) checks memory growth. The paper's SGD
 settings are measured the same way.
 
@@ -22,7 +24,6 @@ import platform
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -71,86 +72,115 @@ def make_messages(rate_hz: float, count: int, speed: float):
     return msgs
 
 
-def run_rate(rate_hz: float, seconds: float, args, extra_params=()) -> dict:
+def receiver(out_path: str) -> None:
+    """Child process: subscribe to platform_pose and /diagnostics, note arrival times.
+
+    Kept out of the publishing process so the two never contend for one GIL;
+    ``time.perf_counter`` is CLOCK_MONOTONIC, common to both processes.
+    """
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseStamped
-    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    rclpy.init()
+    node = rclpy.create_node("node_rate_receiver")
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+    stamps, times, diagnostics = [], [], []
+
+    def on_pose(msg):
+        times.append(time.perf_counter())
+        stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+
+    def on_diag(msg):
+        for status in msg.status:
+            if status.name.startswith("cdpr_fk"):
+                diagnostics.append({kv.key: kv.value for kv in status.values})
+
+    node.create_subscription(PoseStamped, "/cdpr/platform_pose", on_pose, qos)
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
+    try:
+        rclpy.spin(node)
+    except KeyboardInterrupt:
+        pass
+    Path(out_path).write_text(json.dumps({"stamps": stamps, "times": times, "diagnostics": diagnostics}))
+
+
+def run_rate(rate_hz: float, seconds: float, args, extra_params=()) -> dict:
+    import tempfile
+
+    import rclpy
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
     count = int(rate_hz * seconds)
     msgs = make_messages(rate_hz, count, args.speed)
+    received_file = Path(tempfile.mkstemp(suffix=".json")[1])
     with ros_environment() as env:
+        if args.transport != "UDPv4":
+            env.pop("FASTDDS_BUILTIN_TRANSPORTS", None)
+            os.environ.pop("FASTDDS_BUILTIN_TRANSPORTS", None)
+            if args.transport != "DEFAULT":
+                env["FASTDDS_BUILTIN_TRANSPORTS"] = os.environ["FASTDDS_BUILTIN_TRANSPORTS"] = args.transport
         cmd = [executable("fk_node"), "--ros-args", "-r", "__ns:=/cdpr", "--log-level", "warn", *extra_params]
         node_proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        recv_proc = subprocess.Popen([sys.executable, __file__, "--receiver", str(received_file)], env=env)
+        if args.pin and (os.cpu_count() or 1) >= 2:
+            # fk_node gets a core of its own, as on a controller PC; the
+            # benchmark's publisher and receiver share the other one
+            os.sched_setaffinity(node_proc.pid, {1})
+            os.sched_setaffinity(recv_proc.pid, {0})
+            os.sched_setaffinity(0, {0})
         rclpy.init()
-        node = rclpy.create_node("node_rate_bench")
+        node = rclpy.create_node("node_rate_publisher")
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
         pub = node.create_publisher(JointState, "/cdpr/joint_states", qos)
-        sent: dict[int, float] = {}
-        received: dict[int, float] = {}
-        diagnostics: list[dict] = []
-
-        def on_pose(msg):
-            received[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec] = time.perf_counter()
-
-        def on_diag(msg):
-            for status in msg.status:
-                if status.name.startswith("cdpr_fk"):
-                    diagnostics.append({kv.key: kv.value for kv in status.values})
-
-        node.create_subscription(PoseStamped, "/cdpr/platform_pose", on_pose, qos)
-        node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        spinner = threading.Thread(target=executor.spin, daemon=True)
-        spinner.start()
         deadline = time.monotonic() + 60.0
-        while (pub.get_subscription_count() == 0 or node.count_publishers("/cdpr/platform_pose") == 0) \
+        while (pub.get_subscription_count() == 0 or node.count_subscribers("/cdpr/platform_pose") < 2) \
                 and time.monotonic() < deadline:
             time.sleep(0.05)
-        # first message: the cold start (and numba cache load), not timed
+        # first message: the cold start, not timed
         warm = msgs[0]
         warm.header.stamp.sec = 1
         pub.publish(warm)
-        while not received and time.monotonic() < deadline:
-            time.sleep(0.01)
-        received.clear()
-        time.sleep(0.5)
+        time.sleep(2.0)
         cpu0, rss0 = proc_stats(node_proc.pid)
         wall0 = time.perf_counter()
         period = 1.0 / rate_hz
+        sent = np.empty(len(msgs))
+        keys = 2_000_000_000 + np.arange(len(msgs)) * 1000
+        for k, msg in enumerate(msgs):
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(keys[k]), 1_000_000_000)
         next_t = time.perf_counter()
         for k, msg in enumerate(msgs):
-            key = 2_000_000_000 + k * 1000
-            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(key, 1_000_000_000)
             while True:             # sleep most of the period, spin the last 0.3 ms
                 now = time.perf_counter()
                 if now >= next_t:
                     break
                 if next_t - now > 3e-4:
                     time.sleep(next_t - now - 2e-4)
-            sent[key] = time.perf_counter()
+            sent[k] = time.perf_counter()
             pub.publish(msg)
             next_t += period
         time.sleep(1.0)
         wall1 = time.perf_counter()
         cpu1, rss1 = proc_stats(node_proc.pid)
-        diag_deadline = time.monotonic() + 3.0
-        n_diag = len(diagnostics)
-        while len(diagnostics) == n_diag and time.monotonic() < diag_deadline:
-            time.sleep(0.05)
-        executor.shutdown(timeout_sec=1.0)
+        time.sleep(max(1.5, 0.0))    # one more diagnostics period
         node.destroy_node()
         rclpy.shutdown()
-        node_proc.send_signal(signal.SIGINT)
-        try:
-            node_proc.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            node_proc.kill()
-    lat = np.array([received[k] - sent[k] for k in sent if k in received]) * 1e3
-    last = diagnostics[-1] if diagnostics else {}
+        for proc in (recv_proc, node_proc):
+            proc.send_signal(signal.SIGINT)
+        for proc in (recv_proc, node_proc):
+            try:
+                proc.communicate(timeout=15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+    data = json.loads(received_file.read_text()) if received_file.stat().st_size else \
+        {"stamps": [], "times": [], "diagnostics": []}
+    received_file.unlink()
+    arrival = dict(zip(data["stamps"], data["times"]))
+    lat = np.array([arrival[int(key)] - sent[k] for k, key in enumerate(keys) if int(key) in arrival]) * 1e3
+    last = data["diagnostics"][-1] if data["diagnostics"] else {}
 
     def diag_value(fragment):
         for key, value in last.items():
@@ -162,8 +192,8 @@ def run_rate(rate_hz: float, seconds: float, args, extra_params=()) -> dict:
         return None
 
     return {
-        "rate_hz": rate_hz, "messages_sent": len(sent), "poses_received": int(len(lat)),
-        "published_fraction": float(len(lat) / max(len(sent), 1)),
+        "rate_hz": rate_hz, "messages_sent": len(msgs), "poses_received": int(len(lat)),
+        "published_fraction": float(len(lat) / max(len(msgs), 1)),
         "latency_ms": {"p50": float(np.percentile(lat, 50)) if len(lat) else None,
                        "p99": float(np.percentile(lat, 99)) if len(lat) else None,
                        "max": float(lat.max()) if len(lat) else None},
@@ -181,11 +211,20 @@ def main(argv=None):
     parser.add_argument("--speed", type=float, default=0.25)
     parser.add_argument("--soak-messages", type=int, default=100_000)
     parser.add_argument("--sgd-rates", type=float, nargs="*", default=[100.0, 1000.0])
+    parser.add_argument("--transport", default="DEFAULT",
+                        help="FASTDDS_BUILTIN_TRANSPORTS for both processes (DEFAULT = Fast DDS's own: "
+                             "shared memory + UDPv4, what a controller PC runs; the tests use UDPv4)")
     parser.add_argument("--out", default=str(RESULTS))
+    parser.add_argument("--no-pin", dest="pin", action="store_false",
+                        help="do not pin fk_node to CPU 1 and the benchmark's processes to CPU 0")
+    parser.add_argument("--receiver", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.receiver:
+        return receiver(args.receiver)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results = {"machine": f"{platform.processor() or platform.machine()}; {os.cpu_count()} cores",
+               "transport": args.transport, "pinned": bool(args.pin),
                "command": "python bench/node_rate.py " + " ".join(argv if argv is not None else sys.argv[1:]),
                "ufknn_lm": [], "ufknn_sgd_paper": [], "soak": None}
     for rate in args.rates:

@@ -17,6 +17,11 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- compiles the per-message kernels (model, Newton, UFKNN) -->
+  <exec_depend>python3-numba</exec_depend>
+  <!-- launch/cdpr_fk.launch.py -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

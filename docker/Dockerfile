@@ -7,10 +7,10 @@ FROM ros:jazzy
 
 SHELL ["/bin/bash", "-c"]
 
-# numpy/scipy/yaml/matplotlib from Ubuntu; mcap is not packaged -> pip.
+# numpy/scipy/yaml/matplotlib/numba from Ubuntu; mcap is not packaged -> pip.
 RUN apt-get update \
  && apt-get install -y --no-install-recommends \
-      python3-numpy python3-scipy python3-yaml python3-matplotlib python3-pip \
+      python3-numpy python3-scipy python3-yaml python3-matplotlib python3-numba python3-pip \
       ros-jazzy-diagnostic-msgs ros-jazzy-rosgraph-msgs \
  && pip3 install --no-cache-dir --break-system-packages mcap==1.3.0 \
  && rm -rf /var/lib/apt/lists/*
@@ -22,7 +22,9 @@ COPY cdpr_fk/config /ws/config
 
 RUN source /opt/ros/jazzy/setup.bash \
  && colcon build --event-handlers console_direct- \
- && rm -rf build log
+ && rm -rf build log \
+ && source /ws/install/setup.bash \
+ && python3 -c "from cdpr_fk.solvers import warm_up; print(f'numba kernels compiled in {warm_up():.1f} s')"
 
 # Source the workspace for every command (ros2 run, ros2 launch, bash).
 RUN sed -i 's|exec "\$@"|source /ws/install/setup.bash\nexec "$@"|' /ros_entrypoint.sh \

@@ -526,7 +526,7 @@ def warm_up(model: KinetostaticModel | None = None) -> float:
     The first call of a numba kernel in a process compiles it, several
     seconds for all of them, or loads the cached machine code (~0.5 s). Nodes
     call this before they subscribe, so no message waits for a compiler;
-    ``make venv`` calls it once so that the cache exists. Returns seconds taken.
+    ``make kernels`` (run by ``make test``, ``demo`` and ``bench``) fills the cache. Returns seconds taken.
     """
     from .robot import load_robot, packaged_robot_path
     from .ufknn import UFKNN

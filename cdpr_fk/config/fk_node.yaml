@@ -25,8 +25,8 @@
       # Weight mu of the wrench residuals in the loss (eq. 10, dimensionless). Default 50.0.
       mu: 50.0
       # Training stops when the loss (eq. 10) is at or below this (dimensionless).
-      # 0.0 = the optimizer's default: 1.0e-20 for lm, 0.0015 for sgd (paper, Table 1).
-      # A solve is published only if its loss is <= max(this, 1.0e-14). Default 0.0.
+      # 0.0 = the optimizer's default: 1.0e-12 for lm, 0.0015 for sgd (paper, Table 1).
+      # A solve is published only if its loss is <= max(this, 1.0e-12). Default 0.0.
       loss_threshold: 0.0
       # Training iteration cap per message (count). 0 = the optimizer's default:
       # 50 for lm, 20000 for sgd. Default 0.

@@ -11,6 +11,7 @@ directly by the tests.
 """
 from __future__ import annotations
 
+import gc
 import inspect
 import math
 import sys
@@ -44,7 +45,7 @@ PARAMETERS = {
     'ufknn.learning_rate': (1e-4, 'UFKNN sgd learning rate (dimensionless)'),
     'ufknn.mu': (50.0, 'Weight mu of the wrench residuals in the loss, eq. 10 (dimensionless)'),
     'ufknn.loss_threshold': (0.0, 'UFKNN stops training when the loss (eq. 10) is at or below this '
-                                  '(dimensionless); 0 = optimizer default (lm 1e-20, sgd 0.0015)'),
+                                  '(dimensionless); 0 = optimizer default (lm 1e-12, sgd 0.0015)'),
     'ufknn.max_iterations': (0, 'UFKNN iteration cap per message (count); 0 = optimizer default '
                                 '(lm 50, sgd 20000)'),
     'diagnostics_period': (1.0, 'Period of the /diagnostics status (s)'),
@@ -279,9 +280,6 @@ class FkProcessor:
         if not result.acceptable:   # converged, finite pose and tensions, taut
             self._fail(result.status, result.message)
             return None
-        if not np.isfinite(result.elongated_lengths).all():
-            self._fail('non_finite', 'elongated lengths not finite')
-            return None
         self.consecutive_failures = 0
         self.last_accepted = (result, lengths.copy(), None if wrench is None else wrench.copy())
         return result
@@ -447,12 +445,21 @@ def _make_node_class():
             except ValueError as exc:
                 raise ConfigError(f'parameter input_reliability: {exc}') from None
 
-            self.pose_pub = self.create_publisher(PoseStamped, topics.PLATFORM_POSE, qos.OUTPUT)
-            self.tension_pub = self.create_publisher(JointState, topics.CABLE_TENSIONS, qos.OUTPUT)
+            # No default QoS-event handlers on the per-message endpoints: each adds
+            # waitables the executor rebuilds its wait set with on every wake-up
+            # (measured ~13 per wait), a large share of the per-message cost at 1 kHz.
+            from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+            pub_events = PublisherEventCallbacks(use_default_callbacks=False)
+            sub_events = SubscriptionEventCallbacks(use_default_callbacks=False)
+            self.pose_pub = self.create_publisher(PoseStamped, topics.PLATFORM_POSE, qos.OUTPUT,
+                                                  event_callbacks=pub_events)
+            self.tension_pub = self.create_publisher(JointState, topics.CABLE_TENSIONS, qos.OUTPUT,
+                                                     event_callbacks=pub_events)
             self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)
             self.create_subscription(WrenchStamped, topics.GRAVITY_WRENCH, self._on_wrench,
-                                     qos.WRENCH_INPUT)
-            self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_state, in_qos)
+                                     qos.WRENCH_INPUT, event_callbacks=sub_events)
+            self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_state, in_qos,
+                                     event_callbacks=sub_events)
             self._diag_msg = DiagnosticArray()
             # steady clock: diagnostics keep coming while /clock is paused
             self.create_timer(float(p['diagnostics_period']), self._publish_diagnostics,
@@ -516,6 +523,14 @@ def main(args=None) -> int:
             rclpy.logging.get_logger(NODE_NAME).error(
                 f'cdpr_fk: error: bad configuration: {type(exc).__name__}: {exc}')
         if node is not None:
+            # Start-up leaves ~130k long-lived objects (numba, llvmlite, rclpy); a
+            # full garbage collection over them takes ~35 ms, a latency spike of
+            # 35 messages at 1 kHz. Freezing them keeps collections to what the
+            # message loop itself allocates.
+            gc.collect()
+            gc.freeze()
+            # SingleThreadedExecutor: rclpy.experimental.EventsExecutor (7.1.6)
+            # was tried and busy-loops at 100 % CPU without delivering messages.
             rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
