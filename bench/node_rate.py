@@ -106,7 +106,35 @@ def receiver(out_path: str) -> None:
     Path(out_path).write_text(json.dumps({"stamps": stamps, "times": times, "diagnostics": diagnostics}))
 
 
-def run_rate(rate_hz: float, seconds: float, args, extra_params=()) -> dict:
+def echo_node() -> None:
+    """Child process: the cheapest possible stand-in for fk_node (no solve, one
+    PoseStamped per JointState), to measure what rclpy and DDS alone cost here."""
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    rclpy.init()
+    node = rclpy.create_node("cdpr_fk", namespace="/cdpr")
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+    pub = node.create_publisher(PoseStamped, "platform_pose", qos,
+                                event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
+    pose = PoseStamped()
+
+    def on_joint_state(msg):
+        pose.header.stamp = msg.header.stamp
+        pub.publish(pose)
+
+    node.create_subscription(JointState, "joint_states", on_joint_state, qos,
+                             event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+    try:
+        rclpy.spin(node)
+    except KeyboardInterrupt:
+        pass
+
+
+def run_rate(rate_hz: float, seconds: float, args, extra_params=(), echo=False) -> dict:
     import tempfile
 
     import rclpy
@@ -123,6 +151,8 @@ def run_rate(rate_hz: float, seconds: float, args, extra_params=()) -> dict:
             if args.transport != "DEFAULT":
                 env["FASTDDS_BUILTIN_TRANSPORTS"] = os.environ["FASTDDS_BUILTIN_TRANSPORTS"] = args.transport
         cmd = [executable("fk_node"), "--ros-args", "-r", "__ns:=/cdpr", "--log-level", "warn", *extra_params]
+        if echo:
+            cmd = [sys.executable, __file__, "--echo-node"]
         node_proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         recv_proc = subprocess.Popen([sys.executable, __file__, "--receiver", str(received_file)], env=env)
         if args.pin and (os.cpu_count() or 1) >= 2:
@@ -217,16 +247,30 @@ def main(argv=None):
     parser.add_argument("--out", default=str(RESULTS))
     parser.add_argument("--no-pin", dest="pin", action="store_false",
                         help="do not pin fk_node to CPU 1 and the benchmark's processes to CPU 0")
+    parser.add_argument("--baseline-only", action="store_true",
+                        help="only measure the rclpy echo baseline at 1 kHz and add it to the results")
     parser.add_argument("--receiver", help=argparse.SUPPRESS)
+    parser.add_argument("--echo-node", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.receiver:
         return receiver(args.receiver)
+    if args.echo_node:
+        return echo_node()
+    command = "python bench/node_rate.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    baseline = {"command": command, **run_rate(1000.0, args.seconds, args, echo=True)}
+    print(json.dumps(baseline), flush=True)
+    if args.baseline_only:
+        results = json.loads((Path(args.out) / "node_rate.json").read_text())
+        results["rclpy_echo_baseline"] = baseline
+        (Path(args.out) / "node_rate.json").write_text(json.dumps(results, indent=2) + "\n")
+        write_markdown(results, Path(args.out))
+        return None
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results = {"machine": f"{platform.processor() or platform.machine()}; {os.cpu_count()} cores",
                "transport": args.transport, "pinned": bool(args.pin),
                "command": "python bench/node_rate.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-               "ufknn_lm": [], "ufknn_sgd_paper": [], "soak": None}
+               "ufknn_lm": [], "ufknn_sgd_paper": [], "soak": None, "rclpy_echo_baseline": baseline}
     for rate in args.rates:
         r = run_rate(rate, args.seconds, args)
         results["ufknn_lm"].append(r)
@@ -242,12 +286,18 @@ def main(argv=None):
         results["soak"] = r
         print(json.dumps(r), flush=True)
     (out / "node_rate.json").write_text(json.dumps(results, indent=2) + "\n")
+    write_markdown(results, out)
+
+
+def write_markdown(results: dict, out: Path) -> None:
     lines = ["# fk_node rate benchmark\n", f"Command: `{results['command']}`  ", f"Machine: {results['machine']}\n",
              "| solver | rate Hz | sent | published | latency p50 / p99 / max ms | solve p50 / p99 ms | CPU (1 core) | RSS start / end MiB |",
              "|---|---|---|---|---|---|---|---|"]
     rows = [("ufknn lm", r) for r in results["ufknn_lm"]] + [("ufknn sgd (paper)", r) for r in results["ufknn_sgd_paper"]]
     if results["soak"]:
         rows.append(("ufknn lm, soak", results["soak"]))
+    if results.get("rclpy_echo_baseline"):
+        rows.append(("rclpy echo, no solve (floor)", results["rclpy_echo_baseline"]))
     for label, r in rows:
         lat, st = r["latency_ms"], r["solve_time_ms"]
         fmt = lambda v: "-" if v is None else (f"{v:.3f}" if isinstance(v, float) else str(v))  # noqa: E731

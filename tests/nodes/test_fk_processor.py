@@ -143,3 +143,42 @@ def test_property_never_raises_never_publishes_non_finite(msgs):
         else:
             check_output(PROCESSOR.handle_joint_state(msg))
     PROCESSOR.diagnostic_status()
+
+
+@pytest.mark.parametrize('solver', ['ufknn', 'newton', 'lsq'])
+def test_every_bad_input_then_good_messages_solved_exactly_as_before(solver):
+    """Issue 5's list of bad inputs, each followed by good messages: the poses
+    equal those of a processor that only ever saw the good messages."""
+    names = list(ROBOT.joint_names)
+    reference = FkProcessor(ROBOT, solver=solver)
+    tested = FkProcessor(ROBOT, solver=solver)
+    jump = GOOD[2].copy()
+    jump[0] += 0.10 / ROBOT.length_per_unit[0]              # a sudden 10 cm jump in one cable
+    wrench = WrenchStamped()
+    wrench.wrench.force.z = math.nan
+    bad = [js(names, [math.nan] + list(GOOD[2][1:])), js(names, [math.inf] + list(GOOD[2][1:])),
+           js(names[1:], GOOD[2][1:]),                       # a missing cable
+           js(['elbow', 'wrist'], [0.1, 0.2]),               # unknown names only
+           js([], []), js(names, GOOD[2][:2]),               # empty, short arrays
+           js(names, -np.abs(GOOD[2])),                      # non-positive undeformed lengths
+           js(names, GOOD[2] * 3.0),                         # all cables slack: no taut equilibrium
+           js(names, jump)]
+    for k in range(len(GOOD)):
+        expected = reference.handle_joint_state(js(names, GOOD[k], k))
+        expected = cv.pose_stamped_to_array(expected[0]).copy()
+        if k == 2:
+            for msg in bad:
+                out = tested.handle_joint_state(msg)
+                check_output(out)
+            assert not tested.handle_wrench(wrench)
+            # a stamp going backwards is accepted
+            out = tested.handle_joint_state(js(names, GOOD[k], 0))
+            assert out is not None and tested.stamp_backwards >= 1
+        got = tested.handle_joint_state(js(names, GOOD[k], 100 + k))
+        assert got is not None
+        pose = cv.pose_stamped_to_array(got[0])
+        # exactly as before, except after the (accepted, if solvable) jump: then within accuracy
+        assert np.abs(pose - expected).max() < (1e-12 if k < 2 else 1e-8)
+    assert tested.rejected['non_finite_position'] >= 2
+    assert tested.rejected['missing_cable'] >= 2
+    assert tested.rejected['non_finite_wrench'] == 1
