@@ -202,27 +202,24 @@ def write_figures(report_dir: str | Path, s: Samples) -> list[Path]:
     axs[-1].set_xlabel('time (s)')
     save(fig, 'orientation_error.png')
 
-    if np.isfinite(e.tension_N).any():
+    def per_cable(values, ylabel, title, filename):
+        if not np.isfinite(values).any():
+            return
         fig, ax = plt.subplots(figsize=(8, 3.5))
         for j, name in enumerate(s.cable_names):
-            ax.plot(t, e.tension_N[:, j], lw=0.8, label=name)
+            ax.plot(t, values[:, j], lw=0.8, label=name)
         ax.set_xlabel('time (s)')
-        ax.set_ylabel('tension error (N)')
-        ax.set_title('Cable tension error (estimate - load cell)')
+        ax.set_ylabel(ylabel)
+        ax.set_title(title)
         ax.grid(True, alpha=0.3)
         ax.legend(loc='upper right', fontsize=8)
-        save(fig, 'tension_error.png')
+        save(fig, filename)
 
-    if np.isfinite(e.length_mm).any():
-        fig, ax = plt.subplots(figsize=(8, 3.5))
-        for j, name in enumerate(s.cable_names):
-            ax.plot(t, e.length_mm[:, j], lw=0.8, label=name)
-        ax.set_xlabel('time (s)')
-        ax.set_ylabel('cable length error (mm)')
-        ax.set_title('Elongated cable length error (IK of estimate - IK of ground truth)')
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc='upper right', fontsize=8)
-        save(fig, 'cable_length_error.png')
+    per_cable(e.tension_N, 'tension error (N)', 'Cable tension error (estimate - load cell)',
+              'tension_error.png')
+    per_cable(e.length_mm, 'cable length error (mm)',
+              'Elongated cable length error (IK of estimate - IK of ground truth)',
+              'cable_length_error.png')
     return out
 
 

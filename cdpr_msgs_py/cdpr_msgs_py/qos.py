@@ -13,46 +13,26 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile,
 #: Queue depth of the data topics: 1 s of a 1 kHz stream.
 SENSOR_DEPTH = 1000
 
+def _volatile_keep_last(reliability: ReliabilityPolicy, depth: int = SENSOR_DEPTH) -> QoSProfile:
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=reliability,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
 #: Encoder JointState input (and its publishers: replay, simulators).
-SENSOR_INPUT = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=SENSOR_DEPTH,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+SENSOR_INPUT = _volatile_keep_last(ReliabilityPolicy.RELIABLE)
 
 #: Same as SENSOR_INPUT but best effort: matches SensorDataQoS publishers of
 #: real drivers (a RELIABLE subscriber never matches a BEST_EFFORT publisher).
-SENSOR_INPUT_BEST_EFFORT = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=SENSOR_DEPTH,
-    reliability=ReliabilityPolicy.BEST_EFFORT,
-    durability=DurabilityPolicy.VOLATILE,
-)
+SENSOR_INPUT_BEST_EFFORT = _volatile_keep_last(ReliabilityPolicy.BEST_EFFORT)
 
 #: External wrench input: only the latest one is used.
-WRENCH_INPUT = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=SENSOR_DEPTH,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+WRENCH_INPUT = _volatile_keep_last(ReliabilityPolicy.RELIABLE)
 
 #: fk_node outputs (platform_pose, cable_tensions) and ground-truth topics.
-OUTPUT = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=SENSOR_DEPTH,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+OUTPUT = _volatile_keep_last(ReliabilityPolicy.RELIABLE)
 
 #: /diagnostics (as diagnostic_updater publishes it).
-DIAGNOSTICS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+DIAGNOSTICS = _volatile_keep_last(ReliabilityPolicy.RELIABLE, depth=10)
 
 #: /clock published by replay_node.
 CLOCK = QoSProfile(
