@@ -458,8 +458,9 @@ def _make_node_class():
             self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)
             self.create_subscription(WrenchStamped, topics.GRAVITY_WRENCH, self._on_wrench,
                                      qos.WRENCH_INPUT, event_callbacks=sub_events)
-            self.create_subscription(JointState, topics.JOINT_STATES, self._on_joint_state, in_qos,
-                                     event_callbacks=sub_events)
+            self._joint_sub = self.create_subscription(JointState, topics.JOINT_STATES,
+                                                       self._on_joint_state, in_qos,
+                                                       event_callbacks=sub_events)
             self._diag_msg = DiagnosticArray()
             # steady clock: diagnostics keep coming while /clock is paused
             self.create_timer(float(p['diagnostics_period']), self._publish_diagnostics,
@@ -488,6 +489,19 @@ def _make_node_class():
             self.processor.handle_wrench(msg)
 
         def _on_joint_state(self, msg: JointState) -> None:
+            self._handle_joint_state(msg)
+            # Drain what else is queued: one executor wake-up (~0.2 ms of rclpy
+            # overhead here) per burst instead of per message, so a node that
+            # fell behind for a moment catches up at the solve rate.
+            handle = self._joint_sub.handle
+            for _ in range(100):
+                with handle:
+                    taken = handle.take_message(JointState, False)
+                if taken is None:
+                    break
+                self._handle_joint_state(taken[0])
+
+        def _handle_joint_state(self, msg: JointState) -> None:
             out = self.processor.handle_joint_state(msg)
             if out is not None:
                 self.pose_pub.publish(out[0])
