@@ -38,7 +38,7 @@ import time
 import numpy as np
 from numba import njit
 
-from .kinetostatics import KinetostaticModel, evaluate_kernel
+from .kinetostatics import KinetostaticModel, evaluate_kernel, solve_small
 from .solvers import DEFAULT_ACCEPT_LOSS, FKResult, Solver, initial_tensions, make_result
 
 #: Table 1 of the paper.
@@ -231,34 +231,6 @@ def _forward(W, B, V, xn, y_ref, S, sig, y):
 
 
 @njit(cache=True)
-def _cholesky_solve(A, b, L, x):
-    """Solve A x = b for a small symmetric positive-definite A; False if not PD."""
-    n = b.size
-    for i in range(n):
-        for j in range(i + 1):
-            acc = A[i, j]
-            for k in range(j):
-                acc -= L[i, k] * L[j, k]
-            if i == j:
-                if acc <= 0.0:
-                    return False
-                L[i, i] = math.sqrt(acc)
-            else:
-                L[i, j] = acc / L[j, j]
-    for i in range(n):
-        acc = b[i]
-        for k in range(i):
-            acc -= L[i, k] * x[k]
-        x[i] = acc / L[i, i]
-    for i in range(n - 1, -1, -1):
-        acc = x[i]
-        for k in range(i + 1, n):
-            acc -= L[k, i] * x[k]
-        x[i] = acc / L[i, i]
-    return True
-
-
-@njit(cache=True)
 def _start(W_in, B_in, V_in, W, B, V, x, x_ref, x_scale):
     """Copy the current weights into the training buffers; normalized input."""
     W[:, :] = W_in
@@ -297,7 +269,6 @@ def _lm_kernel(W_in, B_in, V_in, W, B, V, x, x_ref, x_scale, y_ref, S, lengths_h
     Vd = np.empty_like(V)
     JK = np.empty((n, n))
     A = np.empty((n, n))
-    L = np.zeros((n, n))
     g = np.empty(n)
     e = np.empty(n)
     W_new = np.empty_like(W)
@@ -348,7 +319,7 @@ def _lm_kernel(W_in, B_in, V_in, W, B, V, x, x_ref, x_scale, y_ref, S, lengths_h
         for _ in range(12):
             for k in range(n):
                 A[k, k] += lam * scale
-            ok = _cholesky_solve(A, r, L, g)
+            ok = solve_small(A, r, g)
             for k in range(n):
                 A[k, k] -= lam * scale
             if not ok:

@@ -70,9 +70,11 @@ def test_cold_start_reports_when_no_taut_equilibrium():
     # cables far too short to reach anywhere below the exit points together
     res = cold_start(mdl, np.array([0.2, 0.2, 0.2, 0.2]))
     assert not res.acceptable
-    # one cable shorter than the others by far: whatever converges must not be published slack
-    res = cold_start(mdl, np.array([1.0, 3.0, 3.0, 3.0]))
-    assert not res.acceptable or res.taut
+    # cables so long that the platform would hang far below the floor still have
+    # an equilibrium; the cold start must find the taut, stable one
+    res = cold_start(mdl, np.array([6.0, 6.0, 6.0, 6.0]))
+    assert res.acceptable and res.taut and res.min_hessian_eigenvalue > 0
+    assert res.pose[2] < -2.0 and np.allclose(res.tensions, res.tensions[0], rtol=1e-6)
 
 
 @pytest.mark.parametrize("solver,settings", SOLVERS)
