@@ -154,6 +154,8 @@ def main(argv=None):
     parser.add_argument("--rate", type=float, default=1000.0, help="Hz of the dense path")
     parser.add_argument("--max-seconds", type=float, default=120.0,
                         help="stop a solver on a path after this long (reported as waypoints_solved)")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="timing repeats of the dense gravity path for the speed-up")
     parser.add_argument("--out", default=str(RESULTS))
     args = parser.parse_args(argv)
     out = Path(args.out)
@@ -189,8 +191,18 @@ def main(argv=None):
                       f"  ({s['waypoints_solved']}/{s['waypoints_total']})", flush=True)
             figures(case, model, truth, per_solver, out)
     results["solvers"] = results["cases"]["dense_1khz/gravity"]
-    dense = results["solvers"]
-    results["speedup_vs_scipy_lm"] = {n: dense["scipy_lm"]["median_ms"] / dense[n]["median_ms"] for n in dense}
+    # Speed-up: the neighbours of a shared machine slow down whichever solver
+    # happens to run at that moment, so the dense gravity path is timed again
+    # --repeats times with the solvers interleaved, and the ratio reported per
+    # repeat and as the median of those.
+    truth = simulate_path(model, paths["dense_1khz"], check_stability=False)
+    repeats = []
+    for _ in range(args.repeats):
+        medians = {name: float(np.median([r[0] for r in run_solver(model, truth, name, args.max_seconds)[0]]))
+                   for name in SOLVERS}
+        repeats.append({n: medians["scipy_lm"] / medians[n] for n in medians})
+    results["speedup_vs_scipy_lm_repeats"] = repeats
+    results["speedup_vs_scipy_lm"] = {n: float(np.median([r[n] for r in repeats])) for n in SOLVERS}
     # cold start (no initial pose) on the 50 spiral poses
     truth = simulate_path(model, waypoints)
     times, errors = [], []
@@ -218,8 +230,10 @@ def markdown(results) -> str:
             lines.append(f"| {name} | {s['waypoints_solved']}/{s['waypoints_total']} | "
                          + " | ".join(f"{s[c]:.3g}" for c in cols) + " |")
     lines.append("\n## Speed-up over scipy_lm (dense 1 kHz path, gravity)\n")
+    lines.append("Ratio of median solve times, median over interleaved repeats (each repeat in brackets).\n")
     for n, v in results["speedup_vs_scipy_lm"].items():
-        lines.append(f"- {n}: {v:.1f}x")
+        each = ", ".join(f"{r[n]:.1f}" for r in results["speedup_vs_scipy_lm_repeats"])
+        lines.append(f"- {n}: {v:.1f}x ({each})")
     lines.append("\n## Does the network store a model? (loss before any update at the next waypoint)\n")
     lines.append("| case | solver | network prediction (median) | previous solution (median) | prediction better |")
     lines.append("|---|---|---|---|---|")
