@@ -124,3 +124,16 @@ def ros_client(name: str = "test_client"):
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def write_unknown_type_mcap(path: Path) -> Path:
+    """A valid MCAP whose only message type (alien_msgs/msg/Probe) is not installed."""
+    from mcap.writer import Writer
+    with open(path, 'wb') as f:
+        w = Writer(f)
+        w.start('ros2', 'test')
+        sid = w.register_schema('alien_msgs/msg/Probe', 'ros2msg', b'float64 x')
+        cid = w.register_channel('/alien', 'cdr', sid)
+        w.add_message(cid, log_time=1, data=b'\x00\x01\x00\x00' + bytes(8), publish_time=1)
+        w.finish()
+    return path

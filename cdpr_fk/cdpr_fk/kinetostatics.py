@@ -314,16 +314,29 @@ class KinetostaticModel:
         torque = np.cross(R @ self.center_of_mass, self.gravity_force)
         return np.concatenate([self.gravity_force, torque])
 
-    def cable_vectors(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Vectors A_iB_i (m, 3) in the base frame and their norms (m,) (eqs. 6-7)."""
+    def cable_geometry(self, pose: np.ndarray):
+        """Loop closure (eqs. 1, 6-7) at a pose, the numpy path off the hot loop.
+
+        Returns
+        -------
+        R : array, shape (3, 3)
+        rb : array, shape (m, 3)
+            R b_i, base frame.
+        u : array, shape (m, 3)
+            Unit vectors from A_i to B_i.
+        lengths : array, shape (m,)
+            Elongated lengths l_i.
+        """
         pose = np.asarray(pose, dtype=float)
         R = rotation_matrix(pose[3:6])
-        v = pose[:3] + self.anchor_points @ R.T - self.exit_points
-        return v, np.sqrt(np.einsum("ij,ij->i", v, v))
+        rb = self.anchor_points @ R.T
+        v = pose[:3] + rb - self.exit_points
+        lengths = np.sqrt(np.einsum("ij,ij->i", v, v))
+        return R, rb, v / lengths[:, None], lengths
 
     def elongated_lengths(self, pose: np.ndarray) -> np.ndarray:
         """Inverse kinematics, eq. (7): elongated cable lengths l_i, m, shape (m,)."""
-        return self.cable_vectors(pose)[1]
+        return self.cable_geometry(pose)[3]
 
     def undeformed_lengths(self, pose: np.ndarray, tensions: np.ndarray) -> np.ndarray:
         """The mapping xi(s, t) of section 4.2: undeformed lengths l_a (eq. 3), shape (m,)."""
@@ -339,11 +352,7 @@ class KinetostaticModel:
 
     def wrench_matrix(self, pose: np.ndarray) -> np.ndarray:
         """Normalized wrench matrix W(s), eq. (5), shape (6, m) (torque rows / r)."""
-        pose = np.asarray(pose, dtype=float)
-        R = rotation_matrix(pose[3:6])
-        rb = self.anchor_points @ R.T
-        v = pose[:3] + rb - self.exit_points
-        u = v / np.sqrt(np.einsum("ij,ij->i", v, v))[:, None]
+        _, rb, u, _ = self.cable_geometry(pose)
         return np.vstack([u.T, np.cross(rb, u).T / self.r])
 
     def normalized_wrench(self, wrench: np.ndarray) -> np.ndarray:
@@ -416,10 +425,8 @@ class KinetostaticModel:
         """Gradient of :meth:`potential_energy` w.r.t. the pose, shape (6,)."""
         pose = np.asarray(pose, dtype=float)
         la = np.asarray(undeformed_lengths, dtype=float)
-        R, dR = rotation_and_derivatives(pose[3:6])
-        v = pose[:3] + self.anchor_points @ R.T - self.exit_points
-        lengths = np.sqrt(np.einsum("ij,ij->i", v, v))
-        u = v / lengths[:, None]
+        _, dR = rotation_and_derivatives(pose[3:6])
+        _, _, u, lengths = self.cable_geometry(pose)
         tension = self.axial_stiffness * np.maximum(lengths - la, 0.0) / la
         dl = np.empty((self.num_cables, 6))
         dl[:, :3] = u

@@ -49,12 +49,6 @@ _DEFAULT_THRESHOLD = {"lm": 1e-12, "sgd": PAPER_SETTINGS["loss_threshold"]}
 _DEFAULT_MAX_ITERATIONS = {"lm": 50, "sgd": 20000}
 
 
-def _sigmoid(z: np.ndarray) -> np.ndarray:
-    """Eq. (11), written with exp of -|z| so it never overflows."""
-    e = np.exp(-np.abs(z))
-    return np.where(z >= 0.0, 1.0 / (1.0 + e), e / (1.0 + e))
-
-
 class UFKNN(Solver):
     """Warm-started UFKNN solver (Algorithm 1) with ``sgd`` or ``lm`` updates.
 
@@ -147,9 +141,10 @@ class UFKNN(Solver):
         B = rng.normal(0.0, 1.0, h)
         V = rng.normal(0.0, 1.0 / np.sqrt(h), (n_in, h))
         x_ref = self._input(undeformed_lengths, wrench)
-        sig = _sigmoid(B)                  # hidden layer at x_n = 0
-        V -= np.outer(V @ sig, sig) / (sig @ sig)   # output offset 0 at the first input
         y_ref = np.concatenate([pose, np.asarray(tensions, float)])
+        sig, offset = np.empty(h), np.empty(n_in)
+        _forward(W, B, V, np.zeros(n_in), np.zeros(n_in), np.ones(n_in), sig, offset)
+        V -= np.outer(offset, sig) / (sig @ sig)    # output offset 0 at the first input (x_n = 0)
         self._set_net((W, B, V, x_ref, y_ref))
         self._lam = 1e-9
         result = self.solve(undeformed_lengths, wrench)
@@ -162,7 +157,9 @@ class UFKNN(Solver):
         """The network's output y = [s, t] (6+m,) for an input, without training."""
         W, B, V, x_ref, y_ref = self._net
         xn = (self._input(undeformed_lengths, wrench) - x_ref) / self.x_scale
-        return y_ref + self.y_scale * (V @ _sigmoid(W @ xn + B))
+        y = np.empty_like(y_ref)
+        _forward(W, B, V, xn, y_ref, self.y_scale, np.empty(len(B)), y)
+        return y
 
     def _solve(self, undeformed_lengths, wrench, started) -> FKResult:
         """Train on this message until the loss threshold (Algorithm 1's loop).
@@ -192,18 +189,6 @@ class UFKNN(Solver):
         return result
 
 
-@njit(cache=True)
-def _sigmoid_kernel(z):
-    out = np.empty_like(z)
-    for j in range(z.size):
-        if z[j] >= 0.0:
-            out[j] = 1.0 / (1.0 + math.exp(-z[j]))
-        else:
-            e = math.exp(z[j])
-            out[j] = e / (1.0 + e)
-    return out
-
-
 # Reassociation lets the compiler vectorize the reductions over hidden nodes
 # (without it each sum is latency-bound); no "finite-math" flags, because the
 # loops must still see NaN and inf.
@@ -212,7 +197,11 @@ _FAST = {"reassoc", "contract"}
 
 @njit(cache=True, fastmath=_FAST)
 def _forward(W, B, V, xn, y_ref, S, sig, y):
-    """Hidden layer sigma(W x_n + B) into ``sig`` and output (eq. 18) into ``y``."""
+    """Hidden layer sigma(W x_n + B) into ``sig`` and output (eq. 18) into ``y``.
+
+    The one evaluation of the network (training, prediction, initialization).
+    The sigmoid (eq. 11) is written with exp of -|z| so it never overflows.
+    """
     h, n_in = W.shape
     for j in range(h):
         z = B[j]
@@ -376,10 +365,11 @@ def _sgd_kernel(W_in, B_in, V_in, W, B, V, x, x_ref, x_scale, y_ref, S, lengths_
     n_out = y_ref.size
     r = np.empty(n_out)
     Jy = np.empty((n_out, n_out))
+    sig = np.empty(B.size)
+    y = np.empty(n_out)
     it = 0
     while True:
-        sig = _sigmoid_kernel(W @ xn + B)
-        y = y_ref + S * (V @ sig)
+        _forward(W, B, V, xn, y_ref, S, sig, y)
         evaluate_kernel(y[:6], y[6:], lengths_hat, wrench_n, use_com, params, True, r, Jy)
         loss = r @ r
         if loss <= loss_threshold or it >= max_iterations or not np.isfinite(loss):

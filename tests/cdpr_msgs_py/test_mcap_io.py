@@ -9,6 +9,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from cdpr_msgs_py import mcap_io
+from harness import write_unknown_type_mcap
 
 
 def _pose(k):
@@ -144,14 +145,7 @@ def test_file_errors_name_the_file(tmp_path):
 
 
 def test_unloadable_type_names_file_and_type(tmp_path):
-    path = tmp_path / 'alien.mcap'
-    with open(path, 'wb') as f:
-        w = Writer(f)
-        w.start('ros2', 'test')
-        sid = w.register_schema('alien_msgs/msg/Probe', 'ros2msg', b'float64 x')
-        cid = w.register_channel('/alien', 'cdr', sid)
-        w.add_message(cid, log_time=1, data=b'\x00\x01\x00\x00' + bytes(8), publish_time=1)
-        w.finish()
+    path = write_unknown_type_mcap(tmp_path / 'alien.mcap')
     with mcap_io.McapReader(path) as r:
         with pytest.raises(mcap_io.MessageTypeError) as e:
             mcap_io.load_message_classes(r)

@@ -8,7 +8,7 @@ from geometry_msgs.msg import PoseStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from harness import ros_client, ros_environment, start_node, stop_node, wait_for
+from harness import ros_client, ros_environment, start_node, stop_node, wait_for, write_unknown_type_mcap
 
 from cdpr_msgs_py import mcap_io
 
@@ -96,15 +96,7 @@ def test_bad_files_one_error_line_nonzero_exit(tmp_path, bag):
     truncated.write_bytes(bag.read_bytes()[:1500])
     text = tmp_path / 'notes.mcap'
     text.write_text('this is not MCAP\n')
-    alien = tmp_path / 'alien.mcap'
-    from mcap.writer import Writer
-    with open(alien, 'wb') as f:
-        w = Writer(f)
-        w.start('ros2', 'test')
-        sid = w.register_schema('alien_msgs/msg/Probe', 'ros2msg', b'float64 x')
-        cid = w.register_channel('/alien', 'cdr', sid)
-        w.add_message(cid, log_time=1, data=bytes(12), publish_time=1)
-        w.finish()
+    alien = write_unknown_type_mcap(tmp_path / 'alien.mcap')
     cases = [(tmp_path / 'missing.mcap', 'not found'), (truncated, 'truncated'),
              (text, 'not an MCAP'), (alien, 'alien_msgs/msg/Probe')]
     with ros_environment() as env:

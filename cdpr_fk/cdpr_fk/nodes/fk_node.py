@@ -156,8 +156,7 @@ class FkProcessor:
         self._offset = np.asarray(robot.length_offset, dtype=float)
         self._per_unit = np.asarray(robot.length_per_unit, dtype=float)
         # until a gravity_wrench arrives the solvers get wrench=None: the weight at the
-        # solved pose (= gravity_wrench() for a centre of mass at P); kept for reference
-        self.default_wrench = self.model.gravity_wrench()
+        # solved pose (the torque of an off-centre centre of mass included)
         self._wrench_buf = np.empty(6)
         self.wrench: np.ndarray | None = None        # None: the robot's weight (gravity at the pose)
         self.wrench_stamp_ns: int | None = None
