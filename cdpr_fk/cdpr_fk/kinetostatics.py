@@ -113,7 +113,10 @@ def evaluate_kernel(pose, t, lengths_hat, wrench_n, use_com, params, want_jacobi
     cf, sf = math.cos(phi), math.sin(phi)
     ct, st = math.cos(theta), math.sin(theta)
     cp, sp = math.cos(psi), math.sin(psi)
-    R = np.empty((3, 3))
+    # One allocation for every small temporary (a dozen np.empty/zeros calls
+    # cost more than the arithmetic for m = 4); views below.
+    work = np.zeros(9 * 9 + 7 * 3)
+    R = work[0:9].reshape((3, 3))
     R[0, 0] = cp * ct
     R[0, 1] = cp * st * sf - sp * cf
     R[0, 2] = cp * st * cf + sp * sf
@@ -123,13 +126,21 @@ def evaluate_kernel(pose, t, lengths_hat, wrench_n, use_com, params, want_jacobi
     R[2, 0] = -st
     R[2, 1] = ct * sf
     R[2, 2] = ct * cf
-    force = np.zeros(3)
-    torque = np.zeros(3)
-    dF_dp = np.zeros((3, 3))
-    dF_dw = np.zeros((3, 3))
-    dM_dp = np.zeros((3, 3))
-    dM_dw = np.zeros((3, 3))
-    E = np.zeros((3, 3))
+    dF_dp = work[9:18].reshape((3, 3))
+    dF_dw = work[18:27].reshape((3, 3))
+    dM_dp = work[27:36].reshape((3, 3))
+    dM_dw = work[36:45].reshape((3, 3))
+    E = work[45:54].reshape((3, 3))
+    dFE = work[54:63].reshape((3, 3))
+    dTE = work[63:72].reshape((3, 3))
+    dtau = work[72:81].reshape((3, 3))
+    force = work[81:84]
+    torque = work[84:87]
+    rb = work[87:90]
+    u = work[90:93]
+    mo = work[93:96]
+    we3 = work[96:99]
+    cm = work[99:102]
     E[0, 0] = cp * ct
     E[1, 0] = sp * ct
     E[2, 0] = -st
@@ -138,9 +149,6 @@ def evaluate_kernel(pose, t, lengths_hat, wrench_n, use_com, params, want_jacobi
     E[2, 2] = 1.0
     if want_jacobian:
         J[:, :] = 0.0
-    rb = np.empty(3)
-    u = np.empty(3)
-    mo = np.empty(3)
     for i in range(m):
         for k in range(3):
             rb[k] = R[k, 0] * b[i, 0] + R[k, 1] * b[i, 1] + R[k, 2] * b[i, 2]
@@ -187,8 +195,7 @@ def evaluate_kernel(pose, t, lengths_hat, wrench_n, use_com, params, want_jacobi
             dM_dp[2, 0] -= tl * rb[1]
             dM_dp[2, 1] += tl * rb[0]
             J[i, 6 + i] = length * inv_sr / (ea[i] * stretch)
-    we3 = wrench_n[3:6].copy()
-    cm = np.zeros(3)
+    we3[:] = wrench_n[3:6]
     if use_com:
         for k in range(3):
             cm[k] = R[k, 0] * com[0] + R[k, 1] * com[1] + R[k, 2] * com[2]
@@ -199,7 +206,9 @@ def evaluate_kernel(pose, t, lengths_hat, wrench_n, use_com, params, want_jacobi
         res[m + k] = ws * (wrench_n[k] - force[k])
         res[m + 3 + k] = ws * (we3[k] - torque[k] / r)
     if want_jacobian:
-        dtau = -dM_dw
+        for k in range(3):
+            for j in range(3):
+                dtau[k, j] = -dM_dw[k, j]
         if use_com:
             # d((R c) x f)/domega = (R c) f^T - (f . R c) I
             gc = g[0] * cm[0] + g[1] * cm[1] + g[2] * cm[2]
@@ -207,8 +216,10 @@ def evaluate_kernel(pose, t, lengths_hat, wrench_n, use_com, params, want_jacobi
                 for j in range(3):
                     dtau[k, j] += cm[k] * g[j]
                 dtau[k, k] -= gc
-        dFE = dF_dw @ E
-        dTE = dtau @ E
+        for k in range(3):            # dF_dw E and dtau E (loops: no BLAS call for 3x3)
+            for j in range(3):
+                dFE[k, j] = dF_dw[k, 0] * E[0, j] + dF_dw[k, 1] * E[1, j] + dF_dw[k, 2] * E[2, j]
+                dTE[k, j] = dtau[k, 0] * E[0, j] + dtau[k, 1] * E[1, j] + dtau[k, 2] * E[2, j]
         for k in range(3):
             for j in range(3):
                 J[m + k, j] = -ws * dF_dp[k, j]

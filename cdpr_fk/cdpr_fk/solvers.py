@@ -77,12 +77,9 @@ class FKResult:
     acceptable: bool = field(init=False)
 
     def __post_init__(self):
-        # Computed once, cheaply: this is checked for every message at 1 kHz.
-        # A NaN anywhere makes the loss NaN (not converged) and comparisons False.
-        t = self.tensions
-        self.acceptable = bool(self.converged and t.size and t.min() >= 0.0
-                               and (t / self.model.axial_stiffness).max() <= MAX_STRAIN
-                               and math.isfinite(float(self.pose.sum())))
+        # Computed once, in compiled code: this is checked for every message at 1 kHz.
+        self.acceptable = bool(self.converged) and _finite_taut_plausible(
+            self.pose, self.tensions, self.model.axial_stiffness, MAX_STRAIN)
 
     @property
     def length_residuals(self) -> np.ndarray:
@@ -152,16 +149,35 @@ class FKResult:
         return "ok"
 
 
+@njit(cache=True)
+def _finite_taut_plausible(pose, tensions, axial_stiffness, max_strain):
+    """Every pose and tension finite, every tension >= 0, every strain <= max_strain.
+
+    (A NaN fails every comparison, so it is caught by the tension tests.)
+    """
+    if tensions.size == 0:
+        return False
+    for k in range(pose.size):
+        if not math.isfinite(pose[k]):
+            return False
+    for i in range(tensions.size):
+        if not (tensions[i] >= 0.0 and tensions[i] <= max_strain * axial_stiffness[i]):
+            return False
+    return True
+
+
 def make_result(model: KinetostaticModel, pose, tensions, undeformed_lengths, wrench,
                 iterations: int, started: float, solver: str, accept_loss: float,
-                message: str = "", residuals: np.ndarray | None = None) -> FKResult:
-    """Assemble an :class:`FKResult` from a solution (residuals computed if not given)."""
+                message: str = "", residuals: np.ndarray | None = None,
+                loss: float | None = None) -> FKResult:
+    """Assemble an :class:`FKResult` from a solution (residuals and loss computed if not given)."""
     pose = np.asarray(pose, dtype=float)
     tensions = np.asarray(tensions, dtype=float)
     if residuals is None:
         with np.errstate(all="ignore"):
             residuals = model.residuals(pose, tensions, undeformed_lengths, wrench)
-    loss = float(residuals @ residuals)
+    if loss is None:
+        loss = float(residuals @ residuals)
     if loss != loss:      # NaN
         loss = float("inf")
     converged = loss <= accept_loss
@@ -169,7 +185,7 @@ def make_result(model: KinetostaticModel, pose, tensions, undeformed_lengths, wr
         message = "converged" if converged else "loss above threshold"
     return FKResult(pose=pose, tensions=tensions, iterations=int(iterations), loss=loss,
                     converged=converged, residuals=residuals,
-                    undeformed_lengths=np.asarray(undeformed_lengths, dtype=float), model=model,
+                    undeformed_lengths=undeformed_lengths, model=model,
                     solve_time=time.perf_counter() - started, solver=solver, message=message)
 
 
@@ -269,13 +285,29 @@ def newton_solve(model: KinetostaticModel, undeformed_lengths, wrench, pose0, te
                           float(step_tolerance), float(damping))
 
 
+@njit(cache=True)
+def _positive_and_finite(values):
+    for v in values:
+        if not (v > 0.0 and v < math.inf):     # NaN fails both
+            return False
+    return True
+
+
+@njit(cache=True)
+def _finite(values):
+    for v in values:
+        if not math.isfinite(v):
+            return False
+    return True
+
+
 def invalid_input(model: KinetostaticModel, undeformed_lengths: np.ndarray, wrench) -> str:
     """Why an input cannot be solved ('' if it can): shape, NaN/inf, length <= 0."""
     m = model.num_cables
-    if (undeformed_lengths.shape == (m,) and math.isfinite(undeformed_lengths.sum())
-            and undeformed_lengths.min() > 0.0
-            and (wrench is None or math.isfinite(float(np.sum(wrench))) and np.shape(wrench) == (6,))):
-        return ""        # the common case, checked cheaply
+    if (undeformed_lengths.shape == (m,) and undeformed_lengths.dtype == np.float64
+            and _positive_and_finite(undeformed_lengths)
+            and (wrench is None or np.shape(wrench) == (6,) and _finite(np.asarray(wrench, float)))):
+        return ""        # the common case, checked in compiled code
     names = model.robot.cable_names
     if undeformed_lengths.shape != (m,):
         return f"expected {m} undeformed lengths, got shape {undeformed_lengths.shape}"
@@ -343,7 +375,8 @@ class Solver:
         if not self.initialized:
             raise RuntimeError("solver not initialized: call initialize() or use cold_start()")
         started = time.perf_counter()
-        la = np.asarray(undeformed_lengths, dtype=float)
+        # contiguous float64: the one array type the compiled kernels are built for
+        la = np.ascontiguousarray(undeformed_lengths, dtype=float)
         problem = invalid_input(self.model, la, wrench)
         if problem:
             m = self.model.num_cables

@@ -123,6 +123,8 @@ class UFKNN(Solver):
     def _set_net(self, net) -> None:
         self._net = net
         self._spare = None if net is None else tuple(np.empty_like(a) for a in net[:3])
+        # x_ref, x_scale, y_ref, y_scale in one array: one kernel argument, not four
+        self._norm = None if net is None else np.stack([net[3], self.x_scale, net[4], self.y_scale])
 
     def _input(self, undeformed_lengths, wrench) -> np.ndarray:
         w = self._gravity_input if wrench is None else np.asarray(wrench, float)
@@ -171,19 +173,28 @@ class UFKNN(Solver):
         """
         W, B, V, x_ref, y_ref = self._net
         W_out, B_out, V_out = self._spare
-        x = self._input(undeformed_lengths, wrench)
-        wrench_n, use_com = self.model.wrench_input(wrench)
-        kernel_args = (W, B, V, W_out, B_out, V_out, x, x_ref, self.x_scale, y_ref, self.y_scale,
-                       undeformed_lengths, wrench_n, use_com, self.model.params,
-                       self.loss_threshold, self.max_iterations)
+        model = self.model
+        wrench_n, use_com = model.wrench_input(wrench)
         if self.optimizer == "lm":
-            y, r, it, lam = _lm_kernel(*kernel_args, self.step_tolerance, self._lam)
+            n = model.num_unknowns
+            out = np.empty(2 * n + 3)
+            wrench_in = self._gravity_input if wrench is None else np.asarray(wrench, float)
+            it = _lm_kernel(W, B, V, W_out, B_out, V_out, undeformed_lengths, wrench_in, self._norm,
+                            wrench_n, use_com, model.params, self.loss_threshold, self.max_iterations,
+                            self.step_tolerance, self._lam, out)
+            loss, lam, steps = out[2 * n:].tolist()
             self._lam = min(max(lam, 1e-12), 1e-3)
+            result = make_result(model, out[:6], out[6:n], undeformed_lengths, wrench, it, started,
+                                 self.name, self.accept_loss, residuals=out[n:2 * n], loss=loss)
         else:
-            y, r, it = _sgd_kernel(*kernel_args, self.learning_rate)
-        result = make_result(self.model, y[:6], y[6:], undeformed_lengths, wrench, it, started,
-                             self.name, self.accept_loss, residuals=r)
-        if result.acceptable:
+            x = self._input(undeformed_lengths, wrench)
+            y, r, it = _sgd_kernel(W, B, V, W_out, B_out, V_out, x, x_ref, self.x_scale, y_ref,
+                                   self.y_scale, undeformed_lengths, wrench_n, use_com, model.params,
+                                   self.loss_threshold, self.max_iterations, self.learning_rate)
+            steps = it
+            result = make_result(model, y[:6], y[6:], undeformed_lengths, wrench, it, started,
+                                 self.name, self.accept_loss, residuals=r)
+        if result.acceptable and steps:
             self._net = (W_out, B_out, V_out, x_ref, y_ref)
             self._spare = (W, B, V)
         return result
@@ -196,27 +207,39 @@ _FAST = {"reassoc", "contract"}
 
 
 @njit(cache=True, fastmath=_FAST)
+def _sigmoid(z):
+    """Eq. (11), written with exp of -|z| so that it never overflows."""
+    if z >= 0.0:
+        return 1.0 / (1.0 + math.exp(-z))
+    ez = math.exp(z)
+    return ez / (1.0 + ez)
+
+
+@njit(cache=True, fastmath=_FAST)
+def _output(V, sig, y_ref, S, y):
+    """Output layer, eq. (18): y = y_ref + S (V sigma), into ``y``."""
+    h = sig.size
+    for k in range(y.size):
+        acc = 0.0
+        for j in range(h):
+            acc += V[k, j] * sig[j]
+        y[k] = y_ref[k] + S[k] * acc
+
+
+@njit(cache=True, fastmath=_FAST)
 def _forward(W, B, V, xn, y_ref, S, sig, y):
     """Hidden layer sigma(W x_n + B) into ``sig`` and output (eq. 18) into ``y``.
 
-    The one evaluation of the network (training, prediction, initialization).
-    The sigmoid (eq. 11) is written with exp of -|z| so it never overflows.
+    The one evaluation of the network (training, prediction, initialization);
+    the LM kernel reuses its two parts (:func:`_sigmoid`, :func:`_output`).
     """
     h, n_in = W.shape
     for j in range(h):
         z = B[j]
         for i in range(n_in):
             z += W[j, i] * xn[i]
-        if z >= 0.0:
-            sig[j] = 1.0 / (1.0 + math.exp(-z))
-        else:
-            ez = math.exp(z)
-            sig[j] = ez / (1.0 + ez)
-    for k in range(y.size):
-        acc = 0.0
-        for j in range(h):
-            acc += V[k, j] * sig[j]
-        y[k] = y_ref[k] + S[k] * acc
+        sig[j] = _sigmoid(z)
+    _output(V, sig, y_ref, S, y)
 
 
 @njit(cache=True)
@@ -229,44 +252,66 @@ def _start(W_in, B_in, V_in, W, B, V, x, x_ref, x_scale):
 
 
 @njit(cache=True, fastmath=_FAST)
-def _lm_kernel(W_in, B_in, V_in, W, B, V, x, x_ref, x_scale, y_ref, S, lengths_hat, wrench_n,
-               use_com, params, loss_threshold, max_iterations, step_tolerance, lam):
-    """Gauss-Newton / LM in weight space (module docstring).
+def _lm_kernel(W_in, B_in, V_in, W, B, V, lengths_hat, wrench_in, norm, wrench_n, use_com, params,
+               loss_threshold, max_iterations, step_tolerance, lam, out):
+    """Gauss-Newton / LM in weight space (module docstring), for one message.
 
-    Trains the buffers W, B, V starting from W_in, B_in, V_in (left unchanged).
+    Reads the current weights W_in, B_in, V_in (left unchanged) and writes the
+    trained ones into the buffers W, B, V. ``norm`` rows are x_ref, x_scale,
+    y_ref, S; the input is x = [lengths_hat, wrench_in].
 
-    Written as explicit loops over preallocated buffers: for these sizes
-    (h = 160, m + 6 = 10) BLAS calls and temporaries cost more than the flops.
+    ``out`` (2 n + 3,) receives y (n,), the residuals (n,), then the loss, the
+    damping to start the next message with, and the number of accepted steps
+    (0: the buffers were not written and the current weights still hold).
+    Returns the number of iterations.
+
+    Cost per message, where it matters at 1 kHz: a trial step is evaluated
+    without building the trial weights (W x + B moves by -q (1 + |x_n|^2),
+    V sigma by -e (sigma . sigma_new)); weights are written once per accepted
+    step, straight from the current set into the buffers; the model Jacobian
+    is only computed when another iteration follows. Explicit loops over
+    preallocated buffers: for these sizes (h = 160, n = m + 6 = 10) BLAS calls
+    and temporaries cost more than the flops.
     """
-    xn = _start(W_in, B_in, V_in, W, B, V, x, x_ref, x_scale)
-    h, n_in = W.shape
-    n = y_ref.size
+    h, n = W_in.shape
+    m = n - 6
+    x_ref, x_scale, y_ref, S = norm[0], norm[1], norm[2], norm[3]
+    xn = np.empty(n)
+    for i in range(n):
+        xi = lengths_hat[i] if i < m else wrench_in[i - m]
+        xn[i] = (xi - x_ref[i]) / x_scale[i]
     xx1 = 1.0
-    for i in range(n_in):
+    for i in range(n):
         xx1 += xn[i] * xn[i]
+    z = np.empty(h)
     sig = np.empty(h)
+    z_new = np.empty(h)
     sig_new = np.empty(h)
     dsig = np.empty(h)
     q = np.empty(h)
-    y = np.empty(n)
+    y = out[:n]
+    r = out[n:2 * n]
     y_new = np.empty(n)
-    r = np.empty(n)
     r_new = np.empty(n)
     Jy = np.empty((n, n))
-    J_new = np.empty((n, n))
     K = np.empty((n, n))
-    Vd = np.empty_like(V)
+    Vd = np.empty((n, h))
     JK = np.empty((n, n))
     A = np.empty((n, n))
     g = np.empty(n)
     e = np.empty(n)
-    W_new = np.empty_like(W)
-    B_new = np.empty_like(B)
-    V_new = np.empty_like(V)
-    _forward(W, B, V, xn, y_ref, S, sig, y)
+    for j in range(h):
+        acc = B_in[j]
+        for i in range(n):
+            acc += W_in[j, i] * xn[i]
+        z[j] = acc
+        sig[j] = _sigmoid(acc)
+    _output(V_in, sig, y_ref, S, y)
+    Wc, Bc, Vc = W_in, B_in, V_in            # the current weights
     evaluate_kernel(y[:6], y[6:], lengths_hat, wrench_n, use_com, params, True, r, Jy)
     loss = r @ r
     it = 0
+    steps = 0
     while it < max_iterations and loss > loss_threshold and np.isfinite(loss):
         it += 1
         # network kernel K = S (|sig|^2 I + (1+|x|^2) V diag(sig'^2) V^T) S
@@ -276,7 +321,7 @@ def _lm_kernel(W_in, B_in, V_in, W, B, V, x, x_ref, x_scale, y_ref, S, lengths_h
             sig2 += sig[j] * sig[j]
         for k in range(n):
             for j in range(h):
-                Vd[k, j] = V[k, j] * dsig[j]
+                Vd[k, j] = Vc[k, j] * dsig[j]
         for k in range(n):
             for l in range(k + 1):
                 acc = 0.0
@@ -320,18 +365,21 @@ def _lm_kernel(W_in, B_in, V_in, W, B, V, x, x_ref, x_scale, y_ref, S, lengths_h
                     acc += Jy[k, p] * g[k]
                 e[p] = S[p] * acc
             for j in range(h):            # back-propagation to the hidden layer
-                acc = 0.0
-                for k in range(n):
-                    acc += V[k, j] * e[k]
-                q[j] = dsig[j] * acc
-                B_new[j] = B[j] - q[j]
-                for i in range(n_in):
-                    W_new[j, i] = W[j, i] - q[j] * xn[i]
-                for k in range(n):
-                    V_new[k, j] = V[k, j] - e[k] * sig[j]
-            _forward(W_new, B_new, V_new, xn, y_ref, S, sig_new, y_new)
-            evaluate_kernel(y_new[:6], y_new[6:], lengths_hat, wrench_n, use_com, params, True,
-                            r_new, J_new)
+                q[j] = 0.0
+            for k in range(n):
+                for j in range(h):
+                    q[j] += Vc[k, j] * e[k]
+            overlap = 0.0                 # sigma . sigma_new
+            for j in range(h):
+                q[j] *= dsig[j]
+                z_new[j] = z[j] - q[j] * xx1
+                sig_new[j] = _sigmoid(z_new[j])
+                overlap += sig[j] * sig_new[j]
+            _output(Vc, sig_new, y_ref, S, y_new)
+            for k in range(n):
+                y_new[k] -= S[k] * e[k] * overlap
+            evaluate_kernel(y_new[:6], y_new[6:], lengths_hat, wrench_n, use_com, params, False,
+                            r_new, Jy)
             loss_new = r_new @ r_new
             if loss_new < loss:
                 accepted = True
@@ -340,21 +388,32 @@ def _lm_kernel(W_in, B_in, V_in, W, B, V, x, x_ref, x_scale, y_ref, S, lengths_h
             lam *= 100.0
         if not accepted:
             break
+        # commit the step: W -= q x_n^T, B -= q, V -= e sigma^T (read current, write buffers)
+        for j in range(h):
+            for i in range(n):
+                W[j, i] = Wc[j, i] - q[j] * xn[i]
+            B[j] = Bc[j] - q[j]
+        for k in range(n):
+            for j in range(h):
+                V[k, j] = Vc[k, j] - e[k] * sig[j]
+        Wc, Bc, Vc = W, B, V
+        steps += 1
         small = True
         for k in range(n):
             if abs(y_new[k] - y[k]) > step_tolerance * (1.0 + abs(y_new[k])):
                 small = False
-        W[:, :] = W_new
-        B[:] = B_new
-        V[:, :] = V_new
+        y[:] = y_new
+        r[:] = r_new
+        z, z_new = z_new, z
         sig, sig_new = sig_new, sig
-        y, y_new = y_new, y
-        r, r_new = r_new, r
-        Jy, J_new = J_new, Jy
         loss = loss_new
-        if small:
+        if small or loss <= loss_threshold or it >= max_iterations:
             break
-    return y, r, it, lam
+        evaluate_kernel(y[:6], y[6:], lengths_hat, wrench_n, use_com, params, True, r, Jy)
+    out[2 * n] = loss
+    out[2 * n + 1] = lam
+    out[2 * n + 2] = steps
+    return it
 
 
 @njit(cache=True)

@@ -57,10 +57,32 @@ def test_lm_step_moves_output_by_the_newton_step(craft):
     newton_y = y0 - np.linalg.solve(J, r)
     wn, use_com = mdl.wrench_input(None)
     buffers = (np.empty_like(W), np.empty_like(B), np.empty_like(V))
-    y1, _, it, _ = ufknn_module._lm_kernel(W, B, V, *buffers, net._input(la, None), x_ref, net.x_scale,
-                                           y_ref, net.y_scale, la, wn, use_com, mdl.params, 0.0, 1, 0.0, 1e-14)
-    assert it == 1
+    n = mdl.num_unknowns
+    out = np.empty(2 * n + 3)
+    norm = np.stack([x_ref, net.x_scale, y_ref, net.y_scale])
+    it = ufknn_module._lm_kernel(W, B, V, *buffers, la, mdl.gravity_wrench(), norm, wn, use_com, mdl.params,
+                                 0.0, 1, 0.0, 1e-14, out)
+    assert it == 1 and out[-1] == 1                      # one iteration, one accepted step
+    y1 = out[:n]
     assert np.abs(y1 - newton_y).max() < 1e-3 * np.abs(newton_y - y0).max()
+
+
+def test_trained_weights_reproduce_the_reported_solution(craft):
+    """The LM kernel evaluates trial steps without building the trial weights
+    (W x + B and V sigma are shifted in place); the weights it then stores must
+    give, through the plain forward pass, exactly the output it reported."""
+    mdl, truth = craft
+    net = UFKNN(mdl)
+    net.initialize(truth.poses[0], truth.tensions[0], truth.undeformed_lengths[0])
+    iterations = set()
+    for k in (10, 30, 60, 120, 399):                    # 5 mm to 0.2 m along the path: 1 to several steps
+        res = net.solve(truth.undeformed_lengths[k])
+        assert res.acceptable
+        iterations.add(res.iterations)
+        y = np.concatenate([res.pose, res.tensions])
+        assert np.abs(net.predict(truth.undeformed_lengths[k]) - y).max() <= 1e-12 * np.abs(y).max()
+        assert res.loss == pytest.approx(mdl.loss(res.pose, res.tensions, truth.undeformed_lengths[k]), rel=1e-9)
+    assert max(iterations) > 1                          # the multi-step path was exercised
 
 
 def test_paper_sgd_settings_run_and_reduce_the_loss(craft):
