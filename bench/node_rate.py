@@ -10,7 +10,8 @@ solve-time percentiles from /diagnostics, its CPU time and resident memory
 from /proc. By default fk_node is pinned to CPU 1 and the benchmark's two
 processes to CPU 0 (``--no-pin`` to let the scheduler place them). A final long run at 1 kHz
 (``--soak-messages``, default 1e5) checks memory growth. The paper's SGD
-settings are measured the same way.
+settings are measured the same way, and the default solver once more under
+``rclpy.spin`` (``executor:=rclpy``) for comparison with the lean loop.
 
 Writes bench/results/node_rate.{json,md}. Run: ``make bench`` or
 ``.venv/bin/python bench/node_rate.py``.
@@ -270,7 +271,8 @@ def main(argv=None):
     results = {"machine": f"{platform.processor() or platform.machine()}; {os.cpu_count()} cores",
                "transport": args.transport, "pinned": bool(args.pin),
                "command": "python bench/node_rate.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-               "ufknn_lm": [], "ufknn_sgd_paper": [], "soak": None, "rclpy_echo_baseline": baseline}
+               "ufknn_lm": [], "ufknn_sgd_paper": [], "soak": None, "rclpy_echo_baseline": baseline,
+               "ufknn_lm_rclpy_executor": None}
     for rate in args.rates:
         r = run_rate(rate, args.seconds, args)
         results["ufknn_lm"].append(r)
@@ -281,6 +283,10 @@ def main(argv=None):
         r = run_rate(rate, args.seconds, args, sgd)
         results["ufknn_sgd_paper"].append(r)
         print(json.dumps(r), flush=True)
+    # the same node under rclpy.spin (parameter executor:=rclpy), for comparison
+    r = run_rate(1000.0, args.seconds, args, ["-p", "executor:=rclpy"])
+    results["ufknn_lm_rclpy_executor"] = r
+    print(json.dumps(r), flush=True)
     if args.soak_messages:
         r = run_rate(1000.0, args.soak_messages / 1000.0, args)
         results["soak"] = r
@@ -296,6 +302,8 @@ def write_markdown(results: dict, out: Path) -> None:
     rows = [("ufknn lm", r) for r in results["ufknn_lm"]] + [("ufknn sgd (paper)", r) for r in results["ufknn_sgd_paper"]]
     if results["soak"]:
         rows.append(("ufknn lm, soak", results["soak"]))
+    if results.get("ufknn_lm_rclpy_executor"):
+        rows.append(("ufknn lm, executor:=rclpy (rclpy.spin)", results["ufknn_lm_rclpy_executor"]))
     if results.get("rclpy_echo_baseline"):
         rows.append(("rclpy echo, no solve (floor)", results["rclpy_echo_baseline"]))
     for label, r in rows:

@@ -272,3 +272,48 @@ def test_sigint_exits_zero_and_bad_robot_file_exits_nonzero(tmp_path):
         lines = [ln for ln in out.splitlines() if ln.strip()]
         assert len(lines) == 1, out
         assert str(bad) in lines[0] and 'Traceback' not in out
+
+
+@pytest.mark.parametrize('executor', ['lean', 'rclpy'])
+def test_both_spin_loops_serve_poses_parameter_services_and_diagnostics(truth, executor):
+    """The lean loop takes joint_states itself; the node must still answer
+    parameter requests (``ros2 param get``), publish diagnostics from its timer,
+    take wrenches and exit 0 on SIGINT, exactly as under ``rclpy.spin``."""
+    from rcl_interfaces.srv import GetParameters
+
+    robot, model, path = truth
+    names = list(robot.joint_names)
+    with ros_environment() as env, ros_client() as (node, spin):
+        proc = start_node('fk_node', NS_ARGS + ['-p', f'executor:={executor}'], env=env)
+        try:
+            c = Client(node, spin)
+            c.wait_matched(proc)
+            client = node.create_client(GetParameters, '/cdpr/cdpr_fk/get_parameters')
+            assert wait_for(lambda: client.service_is_ready(), 10, spin)
+            future = client.call_async(GetParameters.Request(names=['executor', 'solver']))
+            assert wait_for(future.done, 10, spin)
+            values = [v.string_value for v in future.result().values]
+            assert values == [executor, 'ufknn']
+            for k in range(5):
+                s = 5_000_000_000 + k * 1_000_000
+                _check_output(c.send(joint_state(names, positions_of(robot, path.undeformed_lengths[k]), s),
+                                     True), k, robot, path, s)
+            w = WrenchStamped()
+            w.wrench.force.z = math.inf
+            c.w_pub.publish(w)
+            c.wait_status('rejected non_finite_wrench', '1')
+            n_diag = len(c.diags)
+            assert wait_for(lambda: len(c.diags) >= n_diag + 2, 3, spin), 'diagnostics timer stopped'
+        finally:
+            rc, out = stop_node(proc)
+    assert rc == 0, out
+    assert 'Traceback' not in out
+
+
+def test_unknown_executor_is_one_error_line():
+    with ros_environment() as env:
+        proc = start_node('fk_node', ['--ros-args', '-p', 'executor:=events'], env=env)
+        out, _ = proc.communicate(timeout=30)
+    lines = [ln for ln in out.splitlines() if ln.strip()]
+    assert proc.returncode != 0 and len(lines) == 1, out
+    assert 'parameter executor' in lines[0] and 'lean' in lines[0]

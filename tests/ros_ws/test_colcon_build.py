@@ -67,7 +67,9 @@ def test_installed_fk_node_starts_and_exits_zero(install):
         with ros_client() as (node, spin):
             diags = []
             node.create_subscription(DiagnosticArray, '/diagnostics', diags.append, qos.DIAGNOSTICS)
-            assert wait_for(lambda: diags or proc.poll() is not None, 20, spin)
+            # a fresh install compiles the numba kernels on its first start (~20 s
+            # alone, more while other tests run): generous, not a performance check
+            assert wait_for(lambda: diags or proc.poll() is not None, 120, spin)
         rc, out = stop_node(proc)
     assert rc == 0, out
     assert 'cdpr_fk ready' in out and 'Traceback' not in out

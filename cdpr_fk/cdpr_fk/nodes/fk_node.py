@@ -30,6 +30,7 @@ from cdpr_msgs_py import qos, topics
 NODE_NAME = 'cdpr_fk'
 SOLVERS = ('ufknn', 'newton', 'lsq')
 OPTIMIZERS = ('lm', 'sgd')
+EXECUTORS = ('lean', 'rclpy')
 
 # Solve outcomes that publish nothing (counted beside the input rejections).
 FAIL_NO_EQUILIBRIUM = 'no_equilibrium'
@@ -54,6 +55,9 @@ PARAMETERS = {
     'cold_start_after_failures': (5, 'Consecutive failed solves after which the warm start is '
                                      're-seeded by a cold start (count)'),
     'input_reliability': ('reliable', "joint_states subscription reliability: 'reliable' or 'best_effort'"),
+    'executor': ('lean', "Spin loop: 'lean' (joint_states and gravity_wrench taken from one reused wait set, "
+                         "everything else through rclpy's executor; lower latency and CPU at 1 kHz) or "
+                         "'rclpy' (rclpy.spin)"),
 }
 
 
@@ -416,6 +420,9 @@ def _make_node_class():
             if p['ufknn.optimizer'] not in OPTIMIZERS:
                 raise ConfigError(f"parameter ufknn.optimizer: {p['ufknn.optimizer']!r} is not one of "
                                   f"{', '.join(OPTIMIZERS)}")
+            if p['executor'] not in EXECUTORS:
+                raise ConfigError(f"parameter executor: {p['executor']!r} is not one of {', '.join(EXECUTORS)}")
+            self.executor_mode = p['executor']
             if not p['diagnostics_period'] > 0:
                 raise ConfigError('parameter diagnostics_period must be > 0 s')
             robot = load_robot(Path(path).expanduser())
@@ -455,8 +462,8 @@ def _make_node_class():
             self.tension_pub = self.create_publisher(JointState, topics.CABLE_TENSIONS, qos.OUTPUT,
                                                      event_callbacks=pub_events)
             self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)
-            self.create_subscription(WrenchStamped, topics.GRAVITY_WRENCH, self._on_wrench,
-                                     qos.WRENCH_INPUT, event_callbacks=sub_events)
+            self._wrench_sub = self.create_subscription(WrenchStamped, topics.GRAVITY_WRENCH, self._on_wrench,
+                                                        qos.WRENCH_INPUT, event_callbacks=sub_events)
             self._joint_sub = self.create_subscription(JointState, topics.JOINT_STATES,
                                                        self._on_joint_state, in_qos,
                                                        event_callbacks=sub_events)
@@ -542,9 +549,14 @@ def main(args=None) -> int:
             # message loop itself allocates.
             gc.collect()
             gc.freeze()
-            # SingleThreadedExecutor: rclpy.experimental.EventsExecutor (7.1.6)
-            # was tried and busy-loops at 100 % CPU without delivering messages.
-            rclpy.spin(node)
+            if node.executor_mode == 'lean':
+                from cdpr_fk.nodes import lean_spin
+                lean_spin.spin(node, {node._joint_sub: node._handle_joint_state,
+                                      node._wrench_sub: node._on_wrench})
+            else:
+                # SingleThreadedExecutor: rclpy.experimental.EventsExecutor (7.1.6)
+                # was tried and busy-loops at 100 % CPU without delivering messages.
+                rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
