@@ -32,6 +32,7 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results"
+RECEIVER_LOOP = os.environ.get("NODE_RATE_RECEIVER", "lean")   # or "rclpy"
 sys.path.insert(0, str(REPO / "tests"))
 
 from harness import executable, ros_environment  # noqa: E402
@@ -98,10 +99,16 @@ def receiver(out_path: str) -> None:
             if status.name.startswith("cdpr_fk"):
                 diagnostics.append({kv.key: kv.value for kv in status.values})
 
-    node.create_subscription(PoseStamped, "/cdpr/platform_pose", on_pose, qos)
+    pose_sub = node.create_subscription(PoseStamped, "/cdpr/platform_pose", on_pose, qos)
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
     try:
-        rclpy.spin(node)
+        if RECEIVER_LOOP == "lean":
+            # the receiver shares CPU 0 with the publisher: the lighter its
+            # loop, the less of its own overhead ends up in the latencies
+            from cdpr_fk.nodes import lean_spin
+            lean_spin.spin(node, {pose_sub: on_pose})
+        else:
+            rclpy.spin(node)
     except KeyboardInterrupt:
         pass
     Path(out_path).write_text(json.dumps({"stamps": stamps, "times": times, "diagnostics": diagnostics}))
