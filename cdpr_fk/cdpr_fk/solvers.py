@@ -512,7 +512,7 @@ def cold_start(model: KinetostaticModel, undeformed_lengths, wrench=None,
     ``converged`` is False when no start converged to a taut equilibrium.
     """
     started = time.perf_counter()
-    la = np.asarray(undeformed_lengths, float)
+    la = np.ascontiguousarray(undeformed_lengths, dtype=float)
     robot = model.robot
     problem = invalid_input(model, la, wrench)
     if problem:
