@@ -126,9 +126,12 @@ class UFKNN(Solver):
         # x_ref, x_scale, y_ref, y_scale in one array: one kernel argument, not four
         self._norm = None if net is None else np.stack([net[3], self.x_scale, net[4], self.y_scale])
 
+    def _wrench_input(self, wrench) -> np.ndarray:
+        """The wrench part of the network input: the weight at zero orientation if None."""
+        return self._gravity_input if wrench is None else np.asarray(wrench, float)
+
     def _input(self, undeformed_lengths, wrench) -> np.ndarray:
-        w = self._gravity_input if wrench is None else np.asarray(wrench, float)
-        return np.concatenate([np.asarray(undeformed_lengths, float), w])
+        return np.concatenate([np.asarray(undeformed_lengths, float), self._wrench_input(wrench)])
 
     def initialize(self, pose, tensions, undeformed_lengths, wrench=None) -> FKResult:
         """Random weights, output centred on the given first pose, then train on
@@ -178,8 +181,8 @@ class UFKNN(Solver):
         if self.optimizer == "lm":
             n = model.num_unknowns
             out = np.empty(2 * n + 3)
-            wrench_in = self._gravity_input if wrench is None else np.asarray(wrench, float)
-            it = _lm_kernel(W, B, V, W_out, B_out, V_out, undeformed_lengths, wrench_in, self._norm,
+            it = _lm_kernel(W, B, V, W_out, B_out, V_out, undeformed_lengths,
+                            self._wrench_input(wrench), self._norm,
                             wrench_n, use_com, model.params, self.loss_threshold, self.max_iterations,
                             self.step_tolerance, self._lam, out)
             loss, lam, steps = out[2 * n:].tolist()
