@@ -306,7 +306,8 @@ def invalid_input(model: KinetostaticModel, undeformed_lengths: np.ndarray, wren
     m = model.num_cables
     if (undeformed_lengths.shape == (m,) and undeformed_lengths.dtype == np.float64
             and _positive_and_finite(undeformed_lengths)
-            and (wrench is None or np.shape(wrench) == (6,) and _finite(np.asarray(wrench, float)))):
+            and (wrench is None or np.shape(wrench) == (6,)
+                 and _finite(np.ascontiguousarray(wrench, dtype=float)))):
         return ""        # the common case, checked in compiled code
     names = model.robot.cable_names
     if undeformed_lengths.shape != (m,):

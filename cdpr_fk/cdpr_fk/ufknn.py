@@ -161,7 +161,8 @@ class UFKNN(Solver):
     def predict(self, undeformed_lengths, wrench=None) -> np.ndarray:
         """The network's output y = [s, t] (6+m,) for an input, without training."""
         W, B, V, x_ref, y_ref = self._net
-        xn = (self._input(undeformed_lengths, wrench) - x_ref) / self.x_scale
+        xn = _normalized_input(np.ascontiguousarray(undeformed_lengths, dtype=float),
+                               self._wrench_input(wrench), self._norm)
         y = np.empty_like(y_ref)
         _forward(W, B, V, xn, y_ref, self.y_scale, np.empty(len(B)), y)
         return y
@@ -177,26 +178,20 @@ class UFKNN(Solver):
         W, B, V, x_ref, y_ref = self._net
         W_out, B_out, V_out = self._spare
         model = self.model
+        n = model.num_unknowns
+        out = np.empty(2 * n + 3)        # y, residuals, loss, damping, accepted steps
         wrench_n, use_com = model.wrench_input(wrench)
+        args = (W, B, V, W_out, B_out, V_out, undeformed_lengths, self._wrench_input(wrench),
+                self._norm, wrench_n, use_com, model.params, self.loss_threshold, self.max_iterations)
         if self.optimizer == "lm":
-            n = model.num_unknowns
-            out = np.empty(2 * n + 3)
-            it = _lm_kernel(W, B, V, W_out, B_out, V_out, undeformed_lengths,
-                            self._wrench_input(wrench), self._norm,
-                            wrench_n, use_com, model.params, self.loss_threshold, self.max_iterations,
-                            self.step_tolerance, self._lam, out)
-            loss, lam, steps = out[2 * n:].tolist()
-            self._lam = min(max(lam, 1e-12), 1e-3)
-            result = make_result(model, out[:6], out[6:n], undeformed_lengths, wrench, it, started,
-                                 self.name, self.accept_loss, residuals=out[n:2 * n], loss=loss)
+            it = _lm_kernel(*args, self.step_tolerance, self._lam, out)
         else:
-            x = self._input(undeformed_lengths, wrench)
-            y, r, it = _sgd_kernel(W, B, V, W_out, B_out, V_out, x, x_ref, self.x_scale, y_ref,
-                                   self.y_scale, undeformed_lengths, wrench_n, use_com, model.params,
-                                   self.loss_threshold, self.max_iterations, self.learning_rate)
-            steps = it
-            result = make_result(model, y[:6], y[6:], undeformed_lengths, wrench, it, started,
-                                 self.name, self.accept_loss, residuals=r)
+            it = _sgd_kernel(*args, self.learning_rate, out)
+        loss, lam, steps = out[2 * n:].tolist()
+        if self.optimizer == "lm":
+            self._lam = min(max(lam, 1e-12), 1e-3)
+        result = make_result(model, out[:6], out[6:n], undeformed_lengths, wrench, it, started,
+                             self.name, self.accept_loss, residuals=out[n:2 * n], loss=loss)
         if result.acceptable and steps:
             self._net = (W_out, B_out, V_out, x_ref, y_ref)
             self._spare = (W, B, V)
@@ -230,28 +225,39 @@ def _output(V, sig, y_ref, S, y):
 
 
 @njit(cache=True, fastmath=_FAST)
+def _hidden(W, B, xn, z, sig):
+    """Hidden layer: pre-activation z = W x_n + B and sigma(z), into ``z`` and ``sig``
+    (which may be the same array when z is not needed)."""
+    h, n_in = W.shape
+    for j in range(h):
+        acc = B[j]
+        for i in range(n_in):
+            acc += W[j, i] * xn[i]
+        z[j] = acc
+        sig[j] = _sigmoid(acc)
+
+
+@njit(cache=True, fastmath=_FAST)
 def _forward(W, B, V, xn, y_ref, S, sig, y):
     """Hidden layer sigma(W x_n + B) into ``sig`` and output (eq. 18) into ``y``.
 
     The one evaluation of the network (training, prediction, initialization);
-    the LM kernel reuses its two parts (:func:`_sigmoid`, :func:`_output`).
+    the LM kernel uses its two parts (:func:`_hidden`, :func:`_output`).
     """
-    h, n_in = W.shape
-    for j in range(h):
-        z = B[j]
-        for i in range(n_in):
-            z += W[j, i] * xn[i]
-        sig[j] = _sigmoid(z)
+    _hidden(W, B, xn, sig, sig)
     _output(V, sig, y_ref, S, y)
 
 
 @njit(cache=True)
-def _start(W_in, B_in, V_in, W, B, V, x, x_ref, x_scale):
-    """Copy the current weights into the training buffers; normalized input."""
-    W[:, :] = W_in
-    B[:] = B_in
-    V[:, :] = V_in
-    return (x - x_ref) / x_scale
+def _normalized_input(lengths_hat, wrench_in, norm):
+    """x_n = (x - x_ref) / x_scale for x = [lengths_hat, wrench_in]; ``norm`` rows
+    0 and 1 are x_ref and x_scale."""
+    m = lengths_hat.size
+    xn = np.empty(m + 6)
+    for i in range(m + 6):
+        xi = lengths_hat[i] if i < m else wrench_in[i - m]
+        xn[i] = (xi - norm[0, i]) / norm[1, i]
+    return xn
 
 
 @njit(cache=True, fastmath=_FAST)
@@ -277,12 +283,8 @@ def _lm_kernel(W_in, B_in, V_in, W, B, V, lengths_hat, wrench_in, norm, wrench_n
     and temporaries cost more than the flops.
     """
     h, n = W_in.shape
-    m = n - 6
-    x_ref, x_scale, y_ref, S = norm[0], norm[1], norm[2], norm[3]
-    xn = np.empty(n)
-    for i in range(n):
-        xi = lengths_hat[i] if i < m else wrench_in[i - m]
-        xn[i] = (xi - x_ref[i]) / x_scale[i]
+    y_ref, S = norm[2], norm[3]
+    xn = _normalized_input(lengths_hat, wrench_in, norm)
     xx1 = 1.0
     for i in range(n):
         xx1 += xn[i] * xn[i]
@@ -303,12 +305,7 @@ def _lm_kernel(W_in, B_in, V_in, W, B, V, lengths_hat, wrench_in, norm, wrench_n
     A = np.empty((n, n))
     g = np.empty(n)
     e = np.empty(n)
-    for j in range(h):
-        acc = B_in[j]
-        for i in range(n):
-            acc += W_in[j, i] * xn[i]
-        z[j] = acc
-        sig[j] = _sigmoid(acc)
+    _hidden(W_in, B_in, xn, z, sig)
     _output(V_in, sig, y_ref, S, y)
     Wc, Bc, Vc = W_in, B_in, V_in            # the current weights
     evaluate_kernel(y[:6], y[6:], lengths_hat, wrench_n, use_com, params, True, r, Jy)
@@ -420,22 +417,32 @@ def _lm_kernel(W_in, B_in, V_in, W, B, V, lengths_hat, wrench_in, norm, wrench_n
 
 
 @njit(cache=True)
-def _sgd_kernel(W_in, B_in, V_in, W, B, V, x, x_ref, x_scale, y_ref, S, lengths_hat, wrench_n,
-                use_com, params, loss_threshold, max_iterations, alpha):
-    """The paper's gradient-descent update, eqs. (15)-(17), on the buffers W, B, V."""
-    xn = _start(W_in, B_in, V_in, W, B, V, x, x_ref, x_scale)
+def _sgd_kernel(W_in, B_in, V_in, W, B, V, lengths_hat, wrench_in, norm, wrench_n, use_com, params,
+                loss_threshold, max_iterations, alpha, out):
+    """The paper's gradient-descent update, eqs. (15)-(17), on the buffers W, B, V.
+
+    Arguments and ``out`` as :func:`_lm_kernel` (its damping slot is left as 0).
+    """
+    W[:, :] = W_in
+    B[:] = B_in
+    V[:, :] = V_in
+    xn = _normalized_input(lengths_hat, wrench_in, norm)
+    y_ref, S = norm[2], norm[3]
     n_out = y_ref.size
-    r = np.empty(n_out)
+    y = out[:n_out]
+    r = out[n_out:2 * n_out]
     Jy = np.empty((n_out, n_out))
     sig = np.empty(B.size)
-    y = np.empty(n_out)
     it = 0
     while True:
         _forward(W, B, V, xn, y_ref, S, sig, y)
         evaluate_kernel(y[:6], y[6:], lengths_hat, wrench_n, use_com, params, True, r, Jy)
         loss = r @ r
         if loss <= loss_threshold or it >= max_iterations or not np.isfinite(loss):
-            return y, r, it
+            out[2 * n_out] = loss
+            out[2 * n_out + 1] = 0.0
+            out[2 * n_out + 2] = it
+            return it
         it += 1
         e = S * (2.0 * (Jy.T @ r))                # dL/d(V sigma), eqs. (20)-(22)
         q = (sig * (1.0 - sig)) * (V.T @ e)
