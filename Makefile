@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv kernels test demo bench clean-ws
+.PHONY: venv kernels test demo bench recordings clean-ws
 
 venv: $(STAMP)
 
@@ -31,6 +31,11 @@ demo: kernels
 bench: kernels
 	$(PY) bench/paper_spiral.py
 	$(PY) bench/node_rate.py
+
+# Regenerate the bundled simulated recordings from their sidecars' commands
+# (deterministic: the same code gives the same bytes).
+recordings: kernels
+	$(PY) -m cdpr_fk.nodes.sim_recording --regenerate recordings/*.yaml
 
 clean-ws:
 	rm -rf ros_ws/build ros_ws/install ros_ws/log

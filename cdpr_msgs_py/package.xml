@@ -3,7 +3,7 @@
 <package format="3">
   <name>cdpr_msgs_py</name>
   <version>0.1.0</version>
-  <description>numpy &lt;-&gt; ROS message conversions, topic names, QoS profiles and MCAP I/O for cdpr_fk.</description>
+  <description>numpy &lt;-&gt; ROS message conversions, topic names, QoS profiles and rosbag2 bag reading / MCAP writing for cdpr_fk.</description>
   <maintainer email="cdpr_fk@example.com">cdpr_fk maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -13,6 +13,9 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <!-- reads every rosbag2 bag form and writes the MCAP recordings (pip: rosbags) -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

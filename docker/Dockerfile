@@ -7,12 +7,13 @@ FROM ros:jazzy
 
 SHELL ["/bin/bash", "-c"]
 
-# numpy/scipy/yaml/matplotlib/numba from Ubuntu; mcap is not packaged -> pip.
+# numpy/scipy/yaml/matplotlib/numba from Ubuntu; rosbags is not packaged -> pip
+# (what rosdep key python3-rosbags-pip installs).
 RUN apt-get update \
  && apt-get install -y --no-install-recommends \
       python3-numpy python3-scipy python3-yaml python3-matplotlib python3-numba python3-pip \
       ros-jazzy-diagnostic-msgs ros-jazzy-rosgraph-msgs \
- && pip3 install --no-cache-dir --break-system-packages mcap==1.3.0 \
+ && pip3 install --no-cache-dir --break-system-packages rosbags==0.11.9 \
  && rm -rf /var/lib/apt/lists/*
 
 WORKDIR /ws

@@ -19,7 +19,7 @@ import pytest
 from harness import REPO_ROOT, ros_environment, start_node, stop_node, wait_for
 
 from cdpr_fk.robot import packaged_robot_path
-from cdpr_msgs_py import mcap_io
+from cdpr_msgs_py import bags
 
 pytestmark = pytest.mark.ros
 
@@ -27,8 +27,8 @@ RECORDINGS = REPO_ROOT / 'recordings'
 
 
 def _pipeline(bag, report_dir, rate=1.0):
-    with mcap_io.McapReader(bag) as r:
-        expected = {c.topic: c.message_count for c in r.channels()}['/laser_tracker/pose']
+    with bags.open_bag(bag) as b:
+        expected = b.topics['/laser_tracker/pose'].message_count
     robot = str(packaged_robot_path())
     with ros_environment() as env:
         # One BLAS thread per process: with OpenBLAS's default thread pool, three busy

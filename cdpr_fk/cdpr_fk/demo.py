@@ -51,7 +51,8 @@ def _pump(stream, prefix: str, sink, echo: bool) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog='python -m cdpr_fk.demo', description=__doc__.split('\n')[0])
-    ap.add_argument('--bag', default=str(DEFAULT_BAG), help='recording to replay')
+    ap.add_argument('--bag', default=str(DEFAULT_BAG),
+                    help='bag to replay (directory, .mcap or .db3)')
     ap.add_argument('--report-dir', default=str(DEFAULT_REPORT_DIR))
     ap.add_argument('--robot', default=None, help='robot YAML (default: the packaged craft_like_4c)')
     ap.add_argument('--rate', type=float, default=1.0, help='replay rate (default 1.0)')
@@ -60,13 +61,13 @@ def main(argv=None) -> int:
     import domain_coordinator
 
     from cdpr_fk.robot import packaged_robot_path
-    from cdpr_msgs_py import mcap_io, topics
+    from cdpr_msgs_py import bags, topics
 
     bag = Path(args.bag)
     try:
-        with mcap_io.McapReader(bag) as reader:
-            counts = {c.topic: c.message_count for c in reader.channels()}
-    except mcap_io.McapIOError as exc:
+        with bags.open_bag(bag) as reader:
+            counts = {name: t.message_count for name, t in reader.topics.items()}
+    except bags.BagError as exc:
         print(f'demo: error: {exc}', file=sys.stderr)
         return 1
     expected = counts.get(topics.LASER_TRACKER_POSE) or counts.get(topics.RECORDED_JOINT_STATES)

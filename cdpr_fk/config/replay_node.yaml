@@ -1,9 +1,11 @@
 # Parameters of replay_node (node name cdpr_replay).
-#   ros2 run cdpr_fk replay_node --ros-args --params-file replay_node.yaml -p bag:=/path/run.mcap
+#   ros2 run cdpr_fk replay_node --ros-args --params-file replay_node.yaml -p bag:=/path/bag_dir
 # Every value below is the default. Units are SI (s).
 /**:
   ros__parameters:
-    # Path of the recording: a single-file ROS 2 MCAP with cdr messages. Required.
+    # The bag, what `ros2 bag play` takes: a bag directory with metadata.yaml
+    # (split files, mcap or sqlite3 storage, any rosbag2 version), a single .mcap
+    # (chunks compressed or not) or a single .db3 file; cdr messages. Required.
     bag: ""
 
     # Playback speed factor (dimensionless). 1.0 = recorded speed (log times

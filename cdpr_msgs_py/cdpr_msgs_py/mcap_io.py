@@ -1,30 +1,35 @@
-"""Read and write ROS 2 MCAP files the way rosbag2 (Jazzy, ``-s mcap``) does.
+"""Write ROS 2 MCAP recordings the way rosbag2 (Jazzy, ``-s mcap``) does, with exact CDR.
 
-Writing (``McapWriter``): header profile ``ros2``; one schema per message type,
-encoding ``ros2msg``, name ``pkg/msg/Type``, text = the installed ``.msg``
-file followed by every dependency definition after a line of 80 ``=`` and
-``MSG: pkg/Type`` (rosbag2's ``LocalMessageDefinitionSource`` layout; a type
-with no ``.msg`` falls back to ``ros2idl`` with ``IDL: pkg/msg/Type``
-sections); message encoding ``cdr`` with the bytes of
-``rclpy.serialization.serialize_message``; channel metadata
-``offered_qos_profiles`` in rosbag2's YAML form (metadata version 9: policy
-names as strings, durations as ``{sec, nsec}``).
+Writing (``McapWriter``, on the ``rosbags`` library's rosbag2 writer): header
+profile ``ros2``; one schema per message type, encoding ``ros2msg``, name
+``pkg/msg/Type``, text = the installed ``.msg`` file followed by every
+dependency definition after a line of 80 ``=`` and ``MSG: pkg/Type``
+(rosbag2's ``LocalMessageDefinitionSource`` layout; a type with no ``.msg``
+falls back to ``ros2idl`` with ``IDL: pkg/msg/Type`` sections); message
+encoding ``cdr``; channel metadata ``offered_qos_profiles`` in rosbag2's YAML
+form (metadata version 9: policy names as strings, durations as
+``{sec, nsec}``); zstd-compressed chunks; rosbag2's ``rosbag2`` metadata
+record.
 
-Reading (``McapReader`` / ``read_messages``): any single-file ROS 2 MCAP with
-``cdr`` messages. Problems with the file (missing, not MCAP, truncated,
-corrupt) raise ``McapFileError``; a message type that cannot be imported
-raises ``MessageTypeError``; both are ``McapIOError`` and their message names
-the file (and the type).
+Every message is exactly its CDR serialization (``canonical_cdr``): rclpy
+7.1.6's ``serialize_message`` returns 8 bytes of uninitialized memory after
+a JointState and leaves the alignment padding inside messages uninitialized
+too, so its bytes are decoded with ``rosbags`` (against the definition written
+in the file) and serialized again by ``rosbags``: exact length, zero padding,
+the same bytes for the same message, accepted by the strict decoder.
+
+Reading bags of every form is :mod:`cdpr_msgs_py.bags`. The QoS and type
+helpers here are shared by both.
 """
 from __future__ import annotations
 
 import importlib
 import os
 import re
+import shutil
 import sys
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Iterator, NamedTuple, Sequence
+from typing import Sequence
 
 import yaml
 
@@ -289,8 +294,6 @@ def qos_profiles_from_yaml(text: str) -> list:
 
     Raises ValueError on text that is not such a list.
     """
-    from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
-                           ReliabilityPolicy)
     if text is None or not str(text).strip():
         return []
     data = yaml.safe_load(text)
@@ -298,8 +301,18 @@ def qos_profiles_from_yaml(text: str) -> list:
         return []
     if not isinstance(data, list):
         raise ValueError('offered_qos_profiles is not a YAML list')
+    return qos_profiles_from_dicts(data)
+
+
+def qos_profiles_from_dicts(items: Sequence[dict]) -> list:
+    """rosbag2 offered QoS mappings (integer or string policies) -> list of rclpy QoSProfile.
+
+    Raises ValueError on an entry that is not such a mapping.
+    """
+    from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
+                           ReliabilityPolicy)
     out = []
-    for item in data:
+    for item in items:
         if not isinstance(item, dict):
             raise ValueError('offered_qos_profiles entry is not a mapping')
         history = _policy(HistoryPolicy, item.get('history', 'keep_last'), 'history')
@@ -335,98 +348,169 @@ def default_offered_qos(depth: int = 1000):
 
 
 # ---------------------------------------------------------------------------
+# exact CDR
+def register_definition(typestore, type_name: str, encoding: str, text: str) -> None:
+    """Register ``type_name`` and its dependencies from a rosbag2 definition text.
+
+    ``encoding`` is ``ros2msg`` or ``ros2idl``; ``typestore`` is a
+    ``rosbags.typesys`` store. Raises MessageTypeError when the text does not parse.
+    """
+    from rosbags.typesys import get_types_from_idl, get_types_from_msg
+    try:
+        if encoding == SCHEMA_ENCODING_MSG:
+            types = get_types_from_msg(text, normalize_type_name(type_name))
+        else:
+            types = {}
+            for part in text.split(SEPARATOR + '\n')[1:]:
+                _, idl = part.split('\n', 1)
+                types.update(get_types_from_idl(idl))
+        typestore.register(types)
+    except Exception as exc:
+        raise MessageTypeError(f"definition of '{type_name}' does not parse "
+                               f'({exc.__class__.__name__}: {exc})') from None
+
+
+def canonical_cdr(data: bytes, type_name: str, typestore) -> bytes:
+    """The exact CDR serialization of the message that ``data`` encodes.
+
+    ``data``: CDR bytes (4-byte encapsulation header, then the message) that may
+    carry uninitialized padding and trailing bytes, as rclpy 7.1.6's
+    ``serialize_message`` returns them. The message is decoded with ``rosbags``
+    and serialized again: the result has the same byte order, no bytes after
+    the message and zeros in every alignment gap. Raises MessageTypeError when
+    ``data`` is not a ``type_name`` message (too short, bad encapsulation).
+    """
+    name = normalize_type_name(type_name)
+    view = memoryview(bytes(data))
+    if len(view) < 4 or bytes(view[:2]) not in (b'\x00\x00', b'\x00\x01'):
+        raise MessageTypeError(f"'{name}' message: not CDR (bad encapsulation header)")
+    little_endian = bool(view[1])
+    try:
+        msgdef = typestore.get_msgdef(name)
+        decode = msgdef.deserialize_cdr_le if little_endian else msgdef.deserialize_cdr_be
+        message, size = decode(view[4:], 0, msgdef.cls, typestore)
+    except Exception as exc:
+        raise MessageTypeError(f"'{name}' message does not decode "
+                               f'({exc.__class__.__name__}: {exc})') from None
+    if 4 + size > len(view):
+        raise MessageTypeError(f"'{name}' message is truncated")
+    return bytes(typestore.serialize_cdr(message, name, little_endian=little_endian))
+
+
+def _rosbags_qos(profiles: Sequence) -> list:
+    from rosbags.rosbag2.metadata import parse_qos
+    items = [p if isinstance(p, dict) else qos_profile_to_dict(p) for p in profiles]
+    return parse_qos(items)
+
+
+# ---------------------------------------------------------------------------
 # writing
 class McapWriter:
-    """Write a rosbag2-style ROS 2 MCAP file.
+    """Write a single-file ROS 2 MCAP recording as rosbag2 does (see the module doc).
 
     ``add(topic, msg, log_time_ns)`` registers the schema and channel of a
-    topic on first use. The file is written to ``<path>.part`` and renamed on
-    ``close()``, so an interrupted run never leaves a half file under the
-    final name. Use as a context manager.
+    topic on first use. ``rosbags`` writes a bag directory; it is built in
+    ``.<name>.part/`` beside ``path`` and its MCAP file (complete on its own:
+    summary, indexes and rosbag2 metadata record) is renamed to ``path`` on
+    ``close()``, so an interrupted run never leaves a half file under the final
+    name. The same messages give the same bytes. Use as a context manager.
     """
 
-    def __init__(self, path: str | os.PathLike, chunk_size: int = 1024 * 1024,
-                 compression: str = 'zstd', library: str = 'cdpr_msgs_py.mcap_io'):
-        from mcap.writer import CompressionType, Writer
+    def __init__(self, path: str | os.PathLike, compression: str = 'zstd'):
+        """Start writing ``path``; ``compression``: ``'zstd'`` chunks or ``'none'``."""
+        from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+        from rosbags.typesys import Stores, get_typestore
+        if compression not in ('zstd', 'none'):
+            raise ValueError(f"compression must be 'zstd' or 'none', not {compression!r}")
         self.path = Path(path)
-        self._tmp = self.path.with_name(self.path.name + '.part')
+        stem = self.path.stem if self.path.suffix == '.mcap' else self.path.name
+        self._tmp = self.path.with_name(f'.{self.path.name}.part')
         try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._stream = open(self._tmp, 'wb')
+            if self._tmp.exists():  # left over by a killed run
+                shutil.rmtree(self._tmp)
+            self._tmp.mkdir(parents=True)
+            self._writer = Writer(self._tmp / stem, version=9, storage_plugin=StoragePlugin.MCAP)
+            if compression == 'zstd':
+                self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+            self._writer.open()
         except OSError as exc:
+            shutil.rmtree(self._tmp, ignore_errors=True)
             raise McapFileError(f'{self.path}: cannot write recording ({exc.strerror or exc})') \
                 from None
-        comp = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
-                'none': CompressionType.NONE}[compression]
-        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=comp)
-        self._writer.start(profile=PROFILE, library=library)
-        self._schemas: dict[str, int] = {}
-        self._channels: dict[str, tuple[int, str]] = {}
-        self._sequence: dict[int, int] = {}
+        self._typestore = get_typestore(Stores.EMPTY)
+        self._channels: dict[str, tuple[object, str]] = {}
+        self._definitions: dict[str, str] = {}
         self._closed = False
         self.message_count = 0
 
-    def add_channel(self, topic: str, type_name: str, qos_profiles: Sequence | None = None,
-                    qos_yaml: str | None = None) -> int:
-        """Register ``topic`` with type ``pkg/msg/Type`` (idempotent); returns the channel id."""
+    def add_channel(self, topic: str, type_name: str, qos_profiles: Sequence | None = None):
+        """Register ``topic`` with type ``pkg/msg/Type`` (idempotent); returns its connection.
+
+        ``qos_profiles``: offered QoS (rclpy QoSProfile or rosbag2 mappings),
+        default one reliable / volatile / keep_last(1000) profile.
+        """
         type_name = normalize_type_name(type_name)
         if topic in self._channels:
-            cid, tname = self._channels[topic]
+            conn, tname = self._channels[topic]
             if tname != type_name:
                 raise McapIOError(f'{self.path}: topic {topic} already has type {tname}, '
                                   f'not {type_name}')
-            return cid
-        if type_name not in self._schemas:
+            return conn
+        text = self._definitions.get(type_name)
+        if text is None:
             encoding, text = message_definition(type_name)
-            self._schemas[type_name] = self._writer.register_schema(
-                name=type_name, encoding=encoding, data=text.encode('utf-8'))
-        if qos_yaml is None:
-            qos_yaml = qos_profiles_to_yaml(qos_profiles if qos_profiles is not None
-                                            else [default_offered_qos()])
-        cid = self._writer.register_channel(
-            topic=topic, message_encoding=MESSAGE_ENCODING,
-            schema_id=self._schemas[type_name], metadata={QOS_METADATA_KEY: qos_yaml})
-        self._channels[topic] = (cid, type_name)
-        self._sequence[cid] = 0
-        return cid
+            register_definition(self._typestore, type_name, encoding, text)
+            self._definitions[type_name] = text
+        profiles = qos_profiles if qos_profiles is not None else [default_offered_qos()]
+        conn = self._writer.add_connection(
+            topic, type_name, msgdef=text, rihs01=self._typestore.hash_rihs01(type_name),
+            serialization_format=MESSAGE_ENCODING,
+            offered_qos_profiles=_rosbags_qos(profiles))
+        self._channels[topic] = (conn, type_name)
+        return conn
 
-    def add(self, topic: str, msg, log_time_ns: int, publish_time_ns: int | None = None,
-            type_name: str | None = None) -> None:
-        """Append one message (a ROS message, or CDR bytes together with ``type_name``)."""
+    def add(self, topic: str, msg, log_time_ns: int, type_name: str | None = None) -> None:
+        """Append one message: a ROS message, or CDR bytes together with ``type_name``.
+
+        The message is written as its exact CDR serialization (``canonical_cdr``).
+        """
         if isinstance(msg, (bytes, bytearray, memoryview)):
             if type_name is None and topic not in self._channels:
                 raise McapIOError(f'{self.path}: raw bytes for new topic {topic} need type_name')
-            data = bytes(msg)
+            raw = bytes(msg)
         else:
             from rclpy.serialization import serialize_message
             type_name = type_name or type_name_of(msg)
-            data = serialize_message(msg)
-        cid = self.add_channel(topic, type_name or self._channels[topic][1])
-        seq = self._sequence[cid]
-        self._sequence[cid] = seq + 1
-        log_time_ns = int(log_time_ns)
-        self._writer.add_message(
-            channel_id=cid, log_time=log_time_ns, data=data,
-            publish_time=int(publish_time_ns) if publish_time_ns is not None else log_time_ns,
-            sequence=seq)
+            raw = serialize_message(msg)
+        conn = self.add_channel(topic, type_name or self._channels[topic][1])
+        tname = self._channels[topic][1]
+        try:
+            data = canonical_cdr(raw, tname, self._typestore)
+        except MessageTypeError as exc:
+            raise MessageTypeError(f'{self.path}: topic {topic}: {exc}') from None
+        self._writer.write(conn, int(log_time_ns), data)
         self.message_count += 1
 
     def close(self) -> Path:
-        if not self._closed:
-            self._closed = True
-            self._writer.finish()
-            self._stream.close()
-            os.replace(self._tmp, self.path)
-        return self.path
-
-    def abort(self) -> None:
-        """Close and delete the partial file."""
+        """Finish the file and move it to ``path``; returns ``path``."""
         if not self._closed:
             self._closed = True
             try:
-                self._stream.close()
+                self._writer.close()
+                (mcap_file,) = self._tmp.glob('*/*.mcap')
+                os.replace(mcap_file, self.path)
             finally:
-                self._tmp.unlink(missing_ok=True)
+                shutil.rmtree(self._tmp, ignore_errors=True)
+        return self.path
+
+    def abort(self) -> None:
+        """Stop and delete the partial recording."""
+        if not self._closed:
+            self._closed = True
+            try:
+                self._writer.abort()
+            finally:
+                shutil.rmtree(self._tmp, ignore_errors=True)
 
     def __enter__(self) -> 'McapWriter':
         return self
@@ -436,186 +520,3 @@ class McapWriter:
             self.close()
         else:
             self.abort()
-
-
-# ---------------------------------------------------------------------------
-# reading
-class RecordedMessage(NamedTuple):
-    """One message as stored: unpacks as (topic, type_name, data, log_time, publish_time)."""
-
-    topic: str
-    type_name: str
-    data: bytes
-    log_time: int      #: ns
-    publish_time: int  #: ns
-
-
-@dataclass(frozen=True)
-class ChannelInfo:
-    id: int
-    topic: str
-    type_name: str            #: schema name ('' when the channel has no schema)
-    message_encoding: str
-    schema_encoding: str
-    qos_yaml: str | None      #: offered_qos_profiles metadata, None when absent
-    message_count: int | None  #: from the summary statistics, None when absent
-
-
-class McapReader:
-    """Open and validate a ROS 2 MCAP file; iterate its messages in log-time order."""
-
-    def __init__(self, path: str | os.PathLike):
-        from mcap.reader import SeekingReader
-        self.path = Path(path)
-        p = self.path
-        if not p.exists():
-            raise McapFileError(f'{p}: recording not found')
-        if p.is_dir():
-            raise McapFileError(f'{p}: is a directory, expected a single .mcap file')
-        try:
-            size = p.stat().st_size
-            with open(p, 'rb') as f:
-                head = f.read(len(MCAP_MAGIC))
-                if size >= 2 * len(MCAP_MAGIC):
-                    f.seek(-len(MCAP_MAGIC), os.SEEK_END)
-                    tail = f.read(len(MCAP_MAGIC))
-                else:
-                    tail = b''
-        except OSError as exc:
-            raise McapFileError(f'{p}: cannot read ({exc.strerror or exc})') from None
-        if head != MCAP_MAGIC:
-            raise McapFileError(f'{p}: not an MCAP file (bad magic bytes)')
-        if tail != MCAP_MAGIC:
-            raise McapFileError(f'{p}: truncated MCAP file (no end magic: the recording was '
-                                'not closed properly or was cut short)')
-        self._stream = open(p, 'rb')
-        try:
-            self._reader = SeekingReader(self._stream)
-            self.header = self._reader.get_header()
-            self.summary = self._reader.get_summary()
-        except Exception as exc:
-            self._stream.close()
-            raise McapFileError(f'{p}: corrupt or truncated MCAP file ({_describe(exc)})') \
-                from None
-        self._channels: dict[int, ChannelInfo] | None = None
-
-    @property
-    def profile(self) -> str:
-        return self.header.profile
-
-    def channels(self) -> list[ChannelInfo]:
-        """Channels (from the summary, or a linear scan when the file has none)."""
-        if self._channels is None:
-            chans: dict[int, ChannelInfo] = {}
-            if self.summary is not None and self.summary.channels:
-                schemas = self.summary.schemas
-                counts = (self.summary.statistics.channel_message_counts
-                          if self.summary.statistics is not None else None)
-                for cid, ch in self.summary.channels.items():
-                    chans[cid] = self._channel_info(ch, schemas.get(ch.schema_id), counts)
-            else:
-                counts: dict[int, int] = {}
-                schemas_seen: dict[int, object] = {}
-                channels_seen: dict[int, object] = {}
-                for schema, channel, _ in self._iter_raw(None):
-                    channels_seen[channel.id] = channel
-                    schemas_seen[channel.id] = schema
-                    counts[channel.id] = counts.get(channel.id, 0) + 1
-                for cid, ch in channels_seen.items():
-                    info = self._channel_info(ch, schemas_seen[cid], counts)
-                    chans[cid] = info
-            self._channels = chans
-        return list(self._channels.values())
-
-    @staticmethod
-    def _channel_info(ch, schema, counts) -> ChannelInfo:
-        return ChannelInfo(
-            id=ch.id, topic=ch.topic,
-            type_name=schema.name if schema is not None else '',
-            message_encoding=ch.message_encoding,
-            schema_encoding=schema.encoding if schema is not None else '',
-            qos_yaml=ch.metadata.get(QOS_METADATA_KEY),
-            message_count=(counts.get(ch.id, 0) if counts is not None else None))
-
-    def topics(self) -> dict[str, str]:
-        """{topic: type name}."""
-        return {c.topic: c.type_name for c in self.channels()}
-
-    def message_count(self, topics: Iterable[str] | None = None) -> int | None:
-        wanted = set(topics) if topics is not None else None
-        total = 0
-        for c in self.channels():
-            if wanted is not None and c.topic not in wanted:
-                continue
-            if c.message_count is None:
-                return None
-            total += c.message_count
-        return total
-
-    def time_range(self) -> tuple[int, int] | None:
-        """(first, last) log time in ns from the statistics, or None."""
-        st = self.summary.statistics if self.summary is not None else None
-        if st is None or st.message_count == 0:
-            return None
-        return st.message_start_time, st.message_end_time
-
-    def _iter_raw(self, topics):
-        try:
-            yield from self._reader.iter_messages(topics=topics, log_time_order=True)
-        except McapIOError:
-            raise
-        except Exception as exc:
-            raise McapFileError(f'{self.path}: corrupt or truncated MCAP data '
-                                f'({_describe(exc)})') from None
-
-    def messages(self, topics: Iterable[str] | None = None) -> Iterator[RecordedMessage]:
-        """Messages (optionally only ``topics``) in log-time order."""
-        t = list(topics) if topics is not None else None
-        for schema, channel, message in self._iter_raw(t):
-            yield RecordedMessage(channel.topic, schema.name if schema is not None else '',
-                                  message.data, message.log_time, message.publish_time)
-
-    def close(self) -> None:
-        self._stream.close()
-
-    def __enter__(self) -> 'McapReader':
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
-def _describe(exc: BaseException) -> str:
-    text = str(exc).strip()
-    return f'{exc.__class__.__name__}: {text}' if text else exc.__class__.__name__
-
-
-def read_messages(path: str | os.PathLike, topics: Iterable[str] | None = None
-                  ) -> Iterator[RecordedMessage]:
-    """Iterate (topic, type_name, cdr bytes, log_time ns, publish_time ns) of a file."""
-    with McapReader(path) as reader:
-        yield from reader.messages(topics)
-
-
-def load_message_classes(reader: McapReader, topics: Iterable[str] | None = None) -> dict:
-    """{topic: message class} for the (selected) channels; MessageTypeError names file and type."""
-    wanted = set(topics) if topics is not None else None
-    out = {}
-    for c in reader.channels():
-        if wanted is not None and c.topic not in wanted:
-            continue
-        if not c.type_name:
-            raise MessageTypeError(f'{reader.path}: topic {c.topic} has no schema, '
-                                   'so its message type is unknown')
-        try:
-            out[c.topic] = get_message_class(c.type_name)
-        except MessageTypeError as exc:
-            raise MessageTypeError(f'{reader.path}: topic {c.topic}: {exc}') from None
-    return out
-
-
-def deserialize(record: RecordedMessage, cls=None):
-    """Deserialize one RecordedMessage with rclpy (class looked up from its type name)."""
-    from rclpy.serialization import deserialize_message
-    cls = cls or get_message_class(record.type_name)
-    return deserialize_message(record.data, cls)

@@ -1,4 +1,9 @@
-"""replay_node (node name ``cdpr_replay``): play a ROS 2 MCAP recording.
+"""replay_node (node name ``cdpr_replay``): play a rosbag2 bag as ``ros2 bag play`` does.
+
+``bag`` is any form :mod:`cdpr_msgs_py.bags` reads: a bag directory with
+``metadata.yaml`` (split files played in order; mcap or sqlite3 storage;
+any metadata version), a single ``.mcap`` (chunks compressed or not) or a
+single ``.db3`` file.
 
 Each message goes out on its recorded topic with its recorded type and CDR
 bytes (no deserialization); timing follows the log times divided by ``rate``
@@ -10,15 +15,15 @@ reliable subscriber with a deep queue loses nothing.
 Parameters: ``bag``, ``rate`` (1.0), ``loop`` (false), ``topics`` ([] = all),
 ``clock`` (true: /clock from log time), ``wait_for_subscribers`` (5.0 s).
 
-Exit codes: 0 after the last message (or on SIGINT), 1 on a bad file /
-unloadable type / bad parameter (one error line, no traceback).
+Exit codes: 0 after the last message (or on SIGINT), 2 on a bad bag /
+unloadable type / bad parameter (one error line naming the file, no traceback).
 """
 from __future__ import annotations
 
 import sys
 import time
 
-from cdpr_msgs_py import mcap_io
+from cdpr_msgs_py import bags, mcap_io
 
 NODE_NAME = 'cdpr_replay'
 FALLBACK_DEPTH = 1000
@@ -31,24 +36,26 @@ CLOCK_MIN_PERIOD_NS = 1_000_000
 PROGRESS_PERIOD_S = 1.0
 
 
+#: Exit code of a user-facing error (bad bag, type or parameter).
+EXIT_ERROR = 2
+
+
 class ReplayError(Exception):
-    """A fatal, user-facing problem: printed as one line, exit code 1."""
+    """A fatal, user-facing problem: printed as one line, exit code EXIT_ERROR."""
 
 
 def _fail(message: str) -> int:
     print(f'[{NODE_NAME}] error: {message}', file=sys.stderr, flush=True)
-    return 1
+    return EXIT_ERROR
 
 
-def _publisher_qos(channel: mcap_io.ChannelInfo, rate: float):
-    """QoS of the publisher for one recorded channel (rosbag2's adaptation, deep queue)."""
+def _publisher_qos(topic: bags.TopicInfo, rate: float):
+    """QoS of the publisher for one recorded topic (rosbag2's adaptation, deep queue)."""
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    profiles = []
-    if channel.qos_yaml:
-        try:
-            profiles = mcap_io.qos_profiles_from_yaml(channel.qos_yaml)
-        except Exception:
-            profiles = []
+    try:
+        profiles = bags.qos_profiles(topic)
+    except Exception:
+        profiles = []
     base = mcap_io.default_offered_qos(FALLBACK_DEPTH)
     if profiles:
         first = profiles[0]
@@ -77,8 +84,8 @@ class Replayer:
     def __init__(self, node, bag: str, rate: float, loop: bool, topics: list[str],
                  clock: bool, wait_for_subscribers: float):
         if not bag:
-            raise ReplayError("parameter 'bag' is empty: give the recording, "
-                              "e.g. -p bag:=recordings/run.mcap")
+            raise ReplayError("parameter 'bag' is empty: give the bag (directory, .mcap or "
+                              ".db3), e.g. -p bag:=recordings/run.mcap")
         if not (rate >= 0.0) or rate != rate or rate == float('inf'):
             raise ReplayError(f"parameter 'rate' must be >= 0 (got {rate})")
         self.node = node
@@ -87,18 +94,17 @@ class Replayer:
         self.loop = bool(loop)
         self.wait_for_subscribers = max(0.0, float(wait_for_subscribers))
         try:
-            self.reader = mcap_io.McapReader(bag)
-            channels = self.reader.channels()
-        except mcap_io.McapIOError as exc:
+            self.reader = bags.open_bag(bag)
+        except bags.BagError as exc:
             raise ReplayError(str(exc)) from None
         self.bag = bag
-        by_topic = {c.topic: c for c in channels}
+        by_topic = dict(self.reader.topics)
         if topics:
             missing = [t for t in topics if t not in by_topic]
             for t in missing:
                 self.log.warning(f'topic {t} is not in {bag}; recorded topics: '
                                  f'{", ".join(sorted(by_topic)) or "none"}')
-            selected = [by_topic[t] for t in topics if t in by_topic]
+            selected = [by_topic[t] for t in dict.fromkeys(topics) if t in by_topic]
             if not selected:
                 raise ReplayError(f'{bag}: none of the requested topics {topics} is recorded '
                                   f'(recorded: {", ".join(sorted(by_topic)) or "none"})')
@@ -106,24 +112,26 @@ class Replayer:
             selected = list(by_topic.values())
         usable = []
         for c in selected:
-            if c.message_encoding != mcap_io.MESSAGE_ENCODING:
-                self.log.warning(f'{bag}: topic {c.topic} has message encoding '
-                                 f'{c.message_encoding!r}, not cdr: skipped')
+            if c.serialization_format != mcap_io.MESSAGE_ENCODING:
+                self.log.warning(f'{bag}: topic {c.name} has serialization format '
+                                 f'{c.serialization_format!r}, not cdr: skipped')
                 continue
             usable.append(c)
         if not usable:
             raise ReplayError(f'{bag}: no cdr topic to replay')
-        try:
-            classes = mcap_io.load_message_classes(self.reader, [c.topic for c in usable])
-        except mcap_io.McapIOError as exc:
-            raise ReplayError(str(exc)) from None
+        classes = {}
+        for c in usable:
+            try:
+                classes[c.name] = bags.message_class(c.type_name)
+            except mcap_io.McapIOError as exc:
+                raise ReplayError(f'{bag}: topic {c.name}: {exc}') from None
         self.channels = usable
-        self.topics = [c.topic for c in usable]
-        self.total = self.reader.message_count(self.topics)
+        self.topics = [c.name for c in usable]
+        self.total = sum(c.message_count for c in usable)
         self.publishers = {}
         for c in usable:
             qos = _publisher_qos(c, self.rate)
-            self.publishers[c.topic] = node.create_publisher(classes[c.topic], c.topic, qos)
+            self.publishers[c.name] = node.create_publisher(classes[c.name], c.name, qos)
         self.clock_pub = None
         if clock:
             from cdpr_msgs_py import qos as cqos
@@ -172,7 +180,7 @@ class Replayer:
         self._wait_for_subscribers(ok)
         rate = self.rate
         total_s = None
-        tr = self.reader.time_range()
+        tr = self.reader.time_range
         if tr is not None:
             total_s = (tr[1] - tr[0]) * 1e-9
         self.log.info(f'replaying {self.bag}: {self.total if self.total is not None else "?"} '
@@ -246,7 +254,8 @@ def main(args=None) -> int:
         node = rclpy.create_node(NODE_NAME)
         from rcl_interfaces.msg import ParameterDescriptor
         d = ParameterDescriptor
-        node.declare_parameter('bag', '', d(description='Path of the .mcap recording'))
+        node.declare_parameter('bag', '', d(description='The bag: a directory with metadata.yaml, '
+                                            'a .mcap or a .db3 file (default empty)'))
         # numbers accept both 'rate:=0' and 'rate:=0.5'
         node.declare_parameter('rate', 1.0, d(description='Speed factor; 0 = as fast as possible',
                                               dynamic_typing=True))
@@ -276,7 +285,7 @@ def main(args=None) -> int:
         code = _fail(str(exc))
     except ParameterException as exc:
         code = _fail(f'bad parameter: {exc}')
-    except mcap_io.McapIOError as exc:
+    except (bags.BagError, mcap_io.McapIOError) as exc:
         code = _fail(str(exc))
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 0

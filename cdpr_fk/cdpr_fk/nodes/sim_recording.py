@@ -24,6 +24,10 @@ Sensor models (``--noise``, seeded numpy Generator):
 
 Beside ``<name>.mcap`` it writes ``<name>.yaml``: robot file, command, seed,
 protocol, noise settings and ``simulated: true``. These are not hardware data.
+The same command gives the same bytes (every message is its exact CDR, see
+:mod:`cdpr_msgs_py.mcap_io`). ``cdpr_sim --regenerate SIDECAR.yaml ...`` (what
+``make recordings`` runs from the repository root) re-runs the command stored
+in each sidecar.
 """
 from __future__ import annotations
 
@@ -279,7 +283,34 @@ def parse_args(argv=None):
     return ap.parse_args(argv)
 
 
+def regenerate(sidecars) -> int:
+    """Re-run the generator command stored in each sidecar YAML; returns the exit code.
+
+    The commands name their ``--out`` relative to the repository root: run
+    this from there (``make recordings``).
+    """
+    for sidecar in sidecars:
+        try:
+            data = yaml.safe_load(Path(sidecar).read_text())
+            command = shlex.split(data['generator']['command'])
+        except Exception as exc:
+            print(f'cdpr_sim: error: {sidecar}: no generator command '
+                  f'({exc.__class__.__name__}: {exc})', file=sys.stderr)
+            return 1
+        if not command or command[0] != 'cdpr_sim':
+            print(f'cdpr_sim: error: {sidecar}: generator command is not a cdpr_sim command',
+                  file=sys.stderr)
+            return 1
+        code = main(command[1:])
+        if code != 0:
+            return code
+    return 0
+
+
 def main(argv=None) -> int:
+    argv_list = sys.argv[1:] if argv is None else list(argv)
+    if argv_list[:1] == ['--regenerate']:
+        return regenerate(argv_list[1:])
     args = parse_args(argv)
     from cdpr_fk.robot import RobotFileError, packaged_robot_path
     robot = args.robot
@@ -295,7 +326,6 @@ def main(argv=None) -> int:
                           tracker_position=tuple(args.tracker_position),
                           tracker_angle_mpe_deg=args.tracker_angle_mpe,
                           load_cell_mpe=args.load_cell_mpe)
-    argv_list = sys.argv[1:] if argv is None else list(argv)
     command = 'cdpr_sim ' + ' '.join(shlex.quote(a) for a in argv_list)
     try:
         side = generate(robot, path=args.path, protocol=args.protocol, rate=args.rate,
