@@ -216,10 +216,14 @@ class Bag:
             info = yaml.safe_load(meta.read_text(encoding='utf-8'))
             info = info['rosbag2_bagfile_information']
             names = [Path(x).name for x in info['relative_file_paths']]
+            storage_id = str(info.get('storage_identifier', ''))
         except (OSError, UnicodeDecodeError) as exc:
             raise BagError(f'{meta}: cannot read ({_describe(exc)})') from None
         except Exception as exc:
             raise BagError(f'{meta}: not rosbag2 metadata ({_describe(exc)})') from None
+        if storage_id not in STORAGE_SUFFIXES.values():
+            raise BagError(f'{meta}: unknown storage {storage_id!r} (readable: '
+                           f'{", ".join(sorted(STORAGE_SUFFIXES.values()))})')
         for name in names:
             if not (d / name).is_file():
                 raise BagError(f'{d / name}: storage file listed in {meta} not found')
@@ -230,7 +234,7 @@ class Bag:
             raise BagError(f'{meta}: cannot open bag ({_describe(exc)})') from None
         self._dir_reader = reader
         directory = reader.storage
-        self.storage_id = str(info.get('storage_identifier', ''))
+        self.storage_id = storage_id
         self._compressed_messages = directory.metadata.compression_mode == 'message'
         files = [d / n for n in names]
         self._storages = [_Storage(f, s) for f, s in zip(files, directory.storages)]

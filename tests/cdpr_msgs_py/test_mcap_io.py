@@ -1,15 +1,17 @@
-"""mcap_io: rosbag2-style MCAP writing, reading back with the plain mcap reader, errors."""
-import yaml
+"""mcap_io: rosbag2-style MCAP writing with exact CDR, read back with readers that are not ours."""
+import hashlib
+from pathlib import Path
+
 import pytest
+import yaml
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from mcap.reader import make_reader
-from mcap.writer import Writer
 from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
 
-from cdpr_msgs_py import mcap_io
-from harness import write_unknown_type_mcap
+from cdpr_msgs_py import bags, mcap_io
 
 
 def _pose(k):
@@ -36,9 +38,9 @@ def test_round_trip_read_back_with_plain_mcap_reader(tmp_path):
         for k in range(5):
             t = (100 + k) * 1_000_000_000
             w.add('/laser_tracker/pose', _pose(k), t)
-            w.add('/cdpr/joint_states', _joints(k), t, publish_time_ns=t + 7)
+            w.add('/cdpr/joint_states', _joints(k), t)
         w.add('/cdpr/gravity_wrench', WrenchStamped(), 200 * 10**9)
-    assert not (tmp_path / 'rt.mcap.part').exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['rt.mcap']  # no temp left
 
     with open(path, 'rb') as f:
         reader = make_reader(f)
@@ -71,18 +73,92 @@ def test_round_trip_read_back_with_plain_mcap_reader(tmp_path):
     joints = [(m, deserialize_message(m.data, JointState)) for s, c, m in got
               if c.topic == '/cdpr/joint_states']
     for k, (raw, msg) in enumerate(joints):
-        assert raw.publish_time == raw.log_time + 7 and raw.sequence == k
+        assert raw.publish_time == raw.log_time == (100 + k) * 10**9
         assert list(msg.name) == ['winch_1', 'winch_2']
         assert list(msg.position) == [1.0 + k, 2.5] and list(msg.effort) == [30.0, 40.0 + k]
 
-    # and through our own reader: (topic, type, bytes, log_time, publish_time)
-    recs = list(mcap_io.read_messages(path, topics=['/cdpr/joint_states']))
-    topic, type_name, data, log_time, publish_time = recs[2]
+    # and through our own reader: (topic, type, log_time, bytes), exact bytes
+    recs = list(bags.read_messages(path, topics=['/cdpr/joint_states']))
+    topic, type_name, log_time, data = recs[2]
     assert (topic, type_name, log_time) == ('/cdpr/joint_states', 'sensor_msgs/msg/JointState',
                                             102 * 10**9)
-    # (not byte-compared: CDR alignment padding bytes are not initialized by the serializer)
+    assert data == joints[2][0].data
     assert deserialize_message(data, JointState) == _joints(2)
-    assert list(mcap_io.deserialize(recs[2]).position) == [3.0, 2.5]
+    assert list(bags.deserialize(recs[2]).position) == [3.0, 2.5]
+
+
+def _reference_cdr(msg, type_name):
+    """CDR of an rclpy message serialized field by field by rosbags (independent of ours)."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+
+    def convert(value, name):
+        cls = store.types[name]
+        fields = {}
+        for field, desc in store.fielddefs[name][1]:
+            v = getattr(value, field)
+            node, arg = desc
+            if node == 2:  # NAME: nested message
+                v = convert(v, arg)
+            elif node in (3, 4):  # ARRAY / SEQUENCE
+                (sub_node, sub_arg), _ = arg
+                if sub_node == 2:
+                    v = [convert(x, sub_arg) for x in v]
+                elif sub_arg[0] == 'string':
+                    v = list(v)
+                else:
+                    import numpy as np
+                    v = np.asarray(v, dtype={'float64': np.float64, 'float32': np.float32,
+                                             'uint8': np.uint8}[sub_arg[0]])
+            fields[field] = v
+        return cls(**fields)
+
+    return bytes(store.serialize_cdr(convert(msg, type_name), type_name))
+
+
+def test_every_message_is_its_exact_cdr(tmp_path):
+    # rclpy 7.1.6 pads a JointState with 8 uninitialized bytes and leaves alignment gaps
+    # uninitialized: the writer must not copy that.
+    js = _joints(3)
+    js.header.frame_id = 'base'
+    wrench = WrenchStamped()
+    wrench.wrench.force.z = -73.7
+    raw_js = serialize_message(js)
+    assert len(raw_js) > len(_reference_cdr(js, 'sensor_msgs/msg/JointState'))  # the defect
+    path = tmp_path / 'exact.mcap'
+    with mcap_io.McapWriter(path) as w:
+        w.add('/cdpr/joint_states', js, 10)
+        w.add('/cdpr/gravity_wrench', wrench, 10)
+        w.add('/cdpr/joint_states', raw_js, 20)  # raw bytes are made exact too
+    got = {(m.topic, m.log_time): m.data for m in bags.read_messages(path)}
+    expected_js = _reference_cdr(js, 'sensor_msgs/msg/JointState')
+    assert got[('/cdpr/joint_states', 10)] == expected_js
+    assert got[('/cdpr/joint_states', 20)] == expected_js
+    assert got[('/cdpr/gravity_wrench', 10)] == _reference_cdr(
+        wrench, 'geometry_msgs/msg/WrenchStamped')
+    # the strict decoder of rosbags finds no bytes left over, with the file's own definitions
+    with AnyReader([path]) as reader:
+        decoded = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages()]
+    assert [list(d.position) for d in decoded if hasattr(d, 'position')] == [[4.0, 2.5]] * 2
+    with pytest.raises(mcap_io.MessageTypeError, match='/cdpr/joint_states'):
+        with mcap_io.McapWriter(tmp_path / 'bad.mcap') as w:
+            w.add('/cdpr/joint_states', b'\x00\x01\x00\x00\x01', 0,
+                  type_name='sensor_msgs/msg/JointState')
+    assert not (tmp_path / 'bad.mcap').exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['exact.mcap']
+
+
+def test_same_messages_give_the_same_bytes(tmp_path):
+    def write(directory):
+        directory.mkdir()
+        path = directory / 'run.mcap'
+        with mcap_io.McapWriter(path) as w:
+            for k in range(50):
+                w.add('/cdpr/gravity_wrench', WrenchStamped(), k)
+                w.add('/cdpr/joint_states', _joints(k), k)
+                w.add('/laser_tracker/pose', _pose(k), k)
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+
+    assert write(tmp_path / 'a') == write(tmp_path / 'b')
 
 
 def test_schema_text_has_dependency_sections():
@@ -104,52 +180,7 @@ def test_schema_text_has_dependency_sections():
     assert mcap_io.message_definition('rosgraph_msgs/msg/Clock')[1].count('MSG: ') == 1
 
 
-def test_third_party_file_without_qos_metadata_is_readable(tmp_path):
-    path = tmp_path / 'minimal.mcap'
-    with open(path, 'wb') as f:
-        w = Writer(f)
-        w.start()  # no profile
-        sid = w.register_schema('std_msgs/String', 'ros2msg', b'string data')
-        cid = w.register_channel('/chatter', 'cdr', sid)
-        for k in range(3):
-            msg = String(data=f'hello {k}')
-            w.add_message(cid, log_time=k * 1000, data=serialize_message(msg), publish_time=0)
-        w.finish()
-    with mcap_io.McapReader(path) as r:
-        (ch,) = r.channels()
-        assert ch.qos_yaml is None and ch.type_name == 'std_msgs/String'
-        classes = mcap_io.load_message_classes(r)
-        recs = list(r.messages())
-    assert classes['/chatter'] is String
-    assert [mcap_io.deserialize(x).data for x in recs] == ['hello 0', 'hello 1', 'hello 2']
-
-
-def test_file_errors_name_the_file(tmp_path):
-    good = tmp_path / 'good.mcap'
-    with mcap_io.McapWriter(good) as w:
-        for k in range(200):
-            w.add('/p', _pose(k), k * 10**7)
-    missing = tmp_path / 'missing.mcap'
-    truncated = tmp_path / 'truncated.mcap'
-    truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
-    text = tmp_path / 'text.mcap'
-    text.write_text('not a recording\n' * 10)
-    empty = tmp_path / 'empty.mcap'
-    empty.write_bytes(b'')
-    for bad, what in ((missing, 'not found'), (truncated, 'truncated'),
-                      (text, 'not an MCAP file'), (empty, 'not an MCAP file'),
-                      (tmp_path, 'directory')):
-        with pytest.raises(mcap_io.McapFileError) as e:
-            list(mcap_io.read_messages(bad))
-        assert str(bad) in str(e.value) and what in str(e.value)
-
-
-def test_unloadable_type_names_file_and_type(tmp_path):
-    path = write_unknown_type_mcap(tmp_path / 'alien.mcap')
-    with mcap_io.McapReader(path) as r:
-        with pytest.raises(mcap_io.MessageTypeError) as e:
-            mcap_io.load_message_classes(r)
-    assert str(path) in str(e.value) and 'alien_msgs/msg/Probe' in str(e.value)
+def test_unloadable_type_is_named():
     with pytest.raises(mcap_io.MessageTypeError):
         mcap_io.get_message_class('geometry_msgs/msg/NoSuchType')
     with pytest.raises(mcap_io.MessageTypeError):
