@@ -137,3 +137,57 @@ def write_unknown_type_mcap(path: Path) -> Path:
         w.add_message(cid, log_time=1, data=b'\x00\x01\x00\x00' + bytes(8), publish_time=1)
         w.finish()
     return path
+
+
+def write_rosbags_bag(path: Path, messages, storage: str = 'mcap', parts: int = 1) -> Path:
+    """A bag directory written by the rosbags library (not our writer), split into ``parts``.
+
+    ``messages``: (topic, type name, log time ns, CDR bytes) in log-time order.
+    rosbags writes one storage file per bag, so a split bag is made of
+    ``parts`` rosbags bags whose files are moved into ``path`` and listed
+    in a metadata.yaml (rosbag2 version 9 layout) written here.
+    """
+    import yaml
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
+    suffix = '.mcap' if storage == 'mcap' else '.db3'
+    size = -(-len(messages) // parts)
+    chunks = [messages[i * size:(i + 1) * size] for i in range(parts)]
+    path.mkdir(parents=True)
+    files, topics = [], {}
+    for i, chunk in enumerate(chunks):
+        part_dir = path.parent / f'.{path.name}_part{i}'
+        with Writer(part_dir, version=9, storage_plugin=plugin) as w:
+            conns = {}
+            for topic, type_name, t, data in chunk:
+                if topic not in conns:
+                    from rosbags.typesys import Stores, get_typestore
+                    conns[topic] = w.add_connection(
+                        topic, type_name, typestore=get_typestore(Stores.ROS2_JAZZY))
+                w.write(conns[topic], t, data)
+                entry = topics.setdefault(topic, [type_name, 0])
+                entry[1] += 1
+        name = f'{path.name}_{i}{suffix}'
+        (part_dir / f'{part_dir.name}{suffix}').rename(path / name)
+        files.append((name, chunk))
+        import shutil
+        shutil.rmtree(part_dir)
+    start = messages[0][2]
+    info = {
+        'version': 9, 'storage_identifier': storage,
+        'relative_file_paths': [f for f, _ in files],
+        'duration': {'nanoseconds': messages[-1][2] - start},
+        'starting_time': {'nanoseconds_since_epoch': start},
+        'message_count': len(messages),
+        'topics_with_message_count': [
+            {'topic_metadata': {'name': t, 'type': ty, 'serialization_format': 'cdr',
+                                'offered_qos_profiles': [], 'type_description_hash': ''},
+             'message_count': n} for t, (ty, n) in topics.items()],
+        'compression_format': '', 'compression_mode': '',
+        'files': [{'path': f, 'starting_time': {'nanoseconds_since_epoch': c[0][2]},
+                   'duration': {'nanoseconds': c[-1][2] - c[0][2]}, 'message_count': len(c)}
+                  for f, c in files],
+        'custom_data': {}, 'ros_distro': 'jazzy'}
+    (path / 'metadata.yaml').write_text(yaml.safe_dump({'rosbag2_bagfile_information': info}))
+    return path

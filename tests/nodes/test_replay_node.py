@@ -1,4 +1,4 @@
-"""replay_node at topic level: timing, topic filter, /clock, bad files, SIGINT."""
+"""replay_node at topic level: bag forms, timing, topic filter, /clock, bad bags, SIGINT."""
 import signal
 import subprocess
 import time
@@ -8,7 +8,8 @@ from geometry_msgs.msg import PoseStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from harness import ros_client, ros_environment, start_node, stop_node, wait_for, write_unknown_type_mcap
+from harness import (ros_client, ros_environment, start_node, stop_node, wait_for,
+                     write_rosbags_bag, write_unknown_type_mcap)
 
 from cdpr_msgs_py import mcap_io
 
@@ -91,20 +92,77 @@ def test_rate_zero_topics_filter_and_clock(bag):
     assert set(stamps) <= {T0 + k * PERIOD for k in range(N)}
 
 
-def test_bad_files_one_error_line_nonzero_exit(tmp_path, bag):
+def _foreign_messages(n=60):
+    """(topic, type, log time, CDR bytes) serialized by rosbags (not by rclpy, not by us)."""
+    import numpy as np
+    from rosbags.typesys import Stores, get_typestore
+    store = get_typestore(Stores.ROS2_JAZZY)
+    types = store.types
+    out = []
+    for k in range(n):
+        t = T0 + k * PERIOD
+        stamp = types['builtin_interfaces/msg/Time'](sec=t // 10**9, nanosec=t % 10**9)
+        header = types['std_msgs/msg/Header'](stamp=stamp, frame_id='cdpr_base')
+        js = types['sensor_msgs/msg/JointState'](
+            header=header, name=['winch_1'], position=np.array([float(k)]),
+            velocity=np.array([]), effort=np.array([]))
+        out.append(('/cdpr/joint_states', 'sensor_msgs/msg/JointState', t,
+                    bytes(store.serialize_cdr(js, 'sensor_msgs/msg/JointState'))))
+        if k % 2 == 0:
+            geo = 'geometry_msgs/msg/'
+            pose = types[geo + 'PoseStamped'](header=header, pose=types[geo + 'Pose'](
+                position=types[geo + 'Point'](x=float(k), y=0.0, z=1.0),
+                orientation=types[geo + 'Quaternion'](x=0.0, y=0.0, z=0.0, w=1.0)))
+            out.append(('/laser_tracker/pose', geo + 'PoseStamped', t,
+                        bytes(store.serialize_cdr(pose, geo + 'PoseStamped'))))
+    return out
+
+
+@pytest.mark.parametrize('form', ['split_mcap_directory', 'db3_file', 'sqlite3_directory'])
+def test_plays_every_bag_form_with_the_recorded_bytes(tmp_path, form):
+    messages = _foreign_messages()
+    if form == 'split_mcap_directory':
+        bag = write_rosbags_bag(tmp_path / 'run', messages, 'mcap', parts=3)
+    elif form == 'sqlite3_directory':
+        bag = write_rosbags_bag(tmp_path / 'run', messages, 'sqlite3', parts=2)
+    else:
+        bag = next(write_rosbags_bag(tmp_path / 'run', messages, 'sqlite3').glob('*.db3'))
+    got = {'/cdpr/joint_states': [], '/laser_tracker/pose': []}
+    with ros_environment() as env, ros_client() as (node, spin):
+        for topic, cls in (('/cdpr/joint_states', JointState), ('/laser_tracker/pose', PoseStamped)):
+            node.create_subscription(cls, topic, got[topic].append, 1000, raw=True)
+        proc = _replay(bag, 'rate:=0', 'clock:=false', 'wait_for_subscribers:=20.0', env=env)
+        assert wait_for(lambda: proc.poll() is not None, 60.0, spin=spin)
+        wait_for(lambda: sum(map(len, got.values())) >= len(messages), 5.0, spin=spin)
+        rc, out = stop_node(proc)
+    assert rc == 0, out
+    assert 'Traceback' not in out and f'{len(messages)}/{len(messages)} messages' in out, out
+    for topic, received in got.items():
+        # the recorded bytes, unchanged, in recorded order
+        assert received == [m[3] for m in messages if m[0] == topic], topic
+
+
+def test_bad_bags_one_error_line_exit_2(tmp_path, bag):
     truncated = tmp_path / 'truncated.mcap'
     truncated.write_bytes(bag.read_bytes()[:1500])
     text = tmp_path / 'notes.mcap'
     text.write_text('this is not MCAP\n')
     alien = write_unknown_type_mcap(tmp_path / 'alien.mcap')
+    no_bag = tmp_path / 'no_bag'
+    no_bag.mkdir()
+    (no_bag / 'readme.txt').write_text('nothing recorded\n')
+    corrupt_db3 = tmp_path / 'corrupt.db3'
+    corrupt_db3.write_bytes(b'SQLite format 3\x00' + bytes(range(256)) * 8)
     cases = [(tmp_path / 'missing.mcap', 'not found'), (truncated, 'truncated'),
-             (text, 'not an MCAP'), (alien, 'alien_msgs/msg/Probe')]
+             (text, 'not an MCAP'), (alien, 'alien_msgs/msg/Probe'),
+             (tmp_path / 'missing_dir', 'not found'), (no_bag, 'no metadata.yaml'),
+             (corrupt_db3, 'corrupt')]
     with ros_environment() as env:
         for path, what in cases:
             proc = _replay(path, env=env)
             out, _ = proc.communicate(timeout=30)
             lines = [ln for ln in out.splitlines() if ln.strip()]
-            assert proc.returncode != 0, out
+            assert proc.returncode == 2, out
             assert 'Traceback' not in out
             assert len(lines) == 1, out
             assert str(path) in lines[0] and what in lines[0] and 'error' in lines[0]
