@@ -179,3 +179,36 @@ def test_sigint_mid_run_exits_cleanly(tmp_path):
         assert time.monotonic() - t < 5.0
     assert rc == 0, out
     assert 'Traceback' not in out
+
+
+def test_topics_of_unloadable_or_service_types_are_skipped(tmp_path):
+    from mcap.writer import Writer
+
+    from cdpr_msgs_py import mcap_io
+    messages = [m for m in _foreign_messages(20) if m[0] == '/cdpr/joint_states']
+    path = tmp_path / 'mixed.mcap'
+    with open(path, 'wb') as f:
+        w = Writer(f)
+        w.start('ros2', 'test')
+        enc, text = mcap_io.message_definition('sensor_msgs/msg/JointState')
+        js = w.register_channel('/cdpr/joint_states', 'cdr',
+                                w.register_schema('sensor_msgs/msg/JointState', enc, text.encode()))
+        alien = w.register_channel('/alien', 'cdr',
+                                   w.register_schema('alien_msgs/msg/Probe', 'ros2msg', b'float64 x'))
+        srv = w.register_channel('/add/_service_event', 'cdr', w.register_schema(
+            'example_interfaces/srv/AddTwoInts_Event', 'ros2msg', b'int64 a'))
+        for _, _, t, data in messages:
+            w.add_message(js, log_time=t, data=data, publish_time=t)
+            w.add_message(alien, log_time=t, data=b'\x00\x01\x00\x00' + bytes(8), publish_time=t)
+            w.add_message(srv, log_time=t, data=b'\x00\x01\x00\x00' + bytes(8), publish_time=t)
+        w.finish()
+    got = []
+    with ros_environment() as env, ros_client() as (node, spin):
+        node.create_subscription(JointState, '/cdpr/joint_states', got.append, 1000, raw=True)
+        proc = _replay(path, 'rate:=0', 'clock:=false', 'wait_for_subscribers:=20.0', env=env)
+        assert wait_for(lambda: proc.poll() is not None, 60.0, spin=spin)
+        wait_for(lambda: len(got) >= len(messages), 5.0, spin=spin)
+        rc, out = stop_node(proc)
+    assert rc == 0, out
+    assert 'alien_msgs/msg/Probe' in out and 'AddTwoInts_Event' in out and 'Traceback' not in out
+    assert got == [m[3] for m in messages]

@@ -116,15 +116,27 @@ class Replayer:
                 self.log.warning(f'{bag}: topic {c.name} has serialization format '
                                  f'{c.serialization_format!r}, not cdr: skipped')
                 continue
+            if '/srv/' in c.type_name or '/action/' in c.type_name:
+                # service / action introspection events: ros2 bag play skips them by default
+                self.log.warning(f'{bag}: topic {c.name} records {c.type_name} events: skipped')
+                continue
             usable.append(c)
         if not usable:
-            raise ReplayError(f'{bag}: no cdr topic to replay')
-        classes = {}
+            raise ReplayError(f'{bag}: no cdr message topic to replay')
+        classes, unloadable = {}, []
         for c in usable:
             try:
                 classes[c.name] = bags.message_class(c.type_name)
             except mcap_io.McapIOError as exc:
-                raise ReplayError(f'{bag}: topic {c.name}: {exc}') from None
+                if topics:  # asked for by name: that is an error
+                    raise ReplayError(f'{bag}: topic {c.name}: {exc}') from None
+                unloadable.append(f'topic {c.name}: {exc}')
+        if not classes:
+            raise ReplayError(f'{bag}: no topic with a loadable message type: '
+                              + '; '.join(unloadable))
+        for reason in unloadable:  # replay the others, as ros2 bag play does
+            self.log.warning(f'{bag}: {reason}: skipped')
+        usable = [c for c in usable if c.name in classes]
         self.channels = usable
         self.topics = [c.name for c in usable]
         self.total = sum(c.message_count for c in usable)
