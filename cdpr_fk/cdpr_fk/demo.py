@@ -79,8 +79,9 @@ def main(argv=None) -> int:
         (report_dir / stale).unlink(missing_ok=True)
 
     sidecar = bag.with_suffix('.yaml')
-    print(f'demo: replaying {bag} ({expected} samples; SIMULATED data, see {sidecar.name})',
-          flush=True)
+    origin = (f'SIMULATED data, see {sidecar.name}' if bag.is_file() and sidecar.is_file()
+              else 'no cdpr_sim sidecar')
+    print(f'demo: replaying {bag} ({expected} samples; {origin})', flush=True)
     t_start = time.monotonic()
     with domain_coordinator.domain_id() as domain:
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
