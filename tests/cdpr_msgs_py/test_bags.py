@@ -199,8 +199,8 @@ def test_split_bag_every_metadata_version(tmp_path, storage, version):
     messages = _messages(40)
     path = _split_bag(tmp_path, storage, version, messages)
     with bags.open_bag(path) as bag:
-        assert [f.name for f in bag.files] == [f'split_{i}.{"mcap" if storage == "mcap" else "db3"}'
-                                              for i in range(3)]
+        suffix = 'mcap' if storage == 'mcap' else 'db3'
+        assert [f.name for f in bag.files] == [f'split_{i}.{suffix}' for i in range(3)]
         _check(bag, messages)
         _check(bag, messages, topics=[JS])
 

@@ -129,7 +129,8 @@ def test_plays_every_bag_form_with_the_recorded_bytes(tmp_path, form):
         bag = next(write_rosbags_bag(tmp_path / 'run', messages, 'sqlite3').glob('*.db3'))
     got = {'/cdpr/joint_states': [], '/laser_tracker/pose': []}
     with ros_environment() as env, ros_client() as (node, spin):
-        for topic, cls in (('/cdpr/joint_states', JointState), ('/laser_tracker/pose', PoseStamped)):
+        for topic, cls in (('/cdpr/joint_states', JointState),
+                           ('/laser_tracker/pose', PoseStamped)):
             node.create_subscription(cls, topic, got[topic].append, 1000, raw=True)
         proc = _replay(bag, 'rate:=0', 'clock:=false', 'wait_for_subscribers:=20.0', env=env)
         assert wait_for(lambda: proc.poll() is not None, 60.0, spin=spin)
@@ -191,10 +192,10 @@ def test_topics_of_unloadable_or_service_types_are_skipped(tmp_path):
         w = Writer(f)
         w.start('ros2', 'test')
         enc, text = mcap_io.message_definition('sensor_msgs/msg/JointState')
-        js = w.register_channel('/cdpr/joint_states', 'cdr',
-                                w.register_schema('sensor_msgs/msg/JointState', enc, text.encode()))
-        alien = w.register_channel('/alien', 'cdr',
-                                   w.register_schema('alien_msgs/msg/Probe', 'ros2msg', b'float64 x'))
+        js = w.register_channel('/cdpr/joint_states', 'cdr', w.register_schema(
+            'sensor_msgs/msg/JointState', enc, text.encode()))
+        alien = w.register_channel('/alien', 'cdr', w.register_schema(
+            'alien_msgs/msg/Probe', 'ros2msg', b'float64 x'))
         srv = w.register_channel('/add/_service_event', 'cdr', w.register_schema(
             'example_interfaces/srv/AddTwoInts_Event', 'ros2msg', b'int64 a'))
         for _, _, t, data in messages:
