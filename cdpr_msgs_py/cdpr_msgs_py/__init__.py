@@ -1,1 +1,1 @@
-"""cdpr_msgs_py: numpy <-> ROS message conversions, topic names, QoS profiles, MCAP I/O."""
+"""cdpr_msgs_py: message conversions, topic names, QoS profiles, bag reading and writing."""
