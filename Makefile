@@ -34,3 +34,8 @@ bench: kernels
 
 clean-ws:
 	rm -rf ros_ws/build ros_ws/install ros_ws/log
+
+# ament_flake8 / ament_pep257: fix the mechanical findings, list the rest (tools/LINT.md)
+.PHONY: lint
+lint: venv
+	$(PY) tools/lint_fix.py
