@@ -17,6 +17,9 @@
   <!-- reads every rosbag2 bag form and writes the MCAP recordings (pip: rosbags) -->
   <exec_depend>python3-rosbags-pip</exec_depend>
 
+  <!-- test/test_flake8.py, test/test_pep257.py (the ament_python template's linters) -->
+  <test_depend>ament_flake8</test_depend>
+  <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>
