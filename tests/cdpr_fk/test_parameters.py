@@ -1,0 +1,110 @@
+"""Parameter vector <-> Robot round trips and the analytic parameter Jacobian vs finite differences."""
+import numpy as np
+import pytest
+
+from cdpr_fk.kinetostatics import KinetostaticModel
+from cdpr_fk.parameters import (ALL_KINDS, model_terms, parameter_names, ParameterError,
+                                ParameterSet, residual_parameter_jacobian)
+from cdpr_fk.robot import load_robot, packaged_robot_path
+
+
+@pytest.fixture(scope='module')
+def robot():
+    base = load_robot(packaged_robot_path('asymmetric_3c'))
+    # a centre of mass away from P so that its derivative is exercised
+    pset = ParameterSet(base, parameter_names(base, ALL_KINDS))
+    theta = pset.vector(base)
+    theta[pset.names.index('platform.center_of_mass.x')] = 0.01
+    theta[pset.names.index('platform.center_of_mass.y')] = -0.02
+    theta[pset.names.index('platform.center_of_mass.z')] = -0.03
+    return pset.robot(theta)
+
+
+def _sample(robot):
+    rng = np.random.default_rng(3)
+    centre = robot.exit_points.mean(axis=0)
+    pose = np.array([centre[0] + 0.05, centre[1] - 0.04, 0.9, 0.05, -0.04, 0.1])
+    tensions = 20.0 + 10.0 * rng.random(robot.num_cables)
+    positions = 1.5 + rng.random(robot.num_cables)
+    return pose, tensions, positions
+
+
+def test_vector_round_trip(robot):
+    pset = ParameterSet(robot, parameter_names(robot, ALL_KINDS))
+    theta = pset.vector(robot) + 1e-3 * (1 + np.arange(len(pset)))
+    again = pset.robot(theta)
+    np.testing.assert_allclose(pset.vector(again), theta, rtol=0, atol=1e-15)
+    assert not again.exit_points.flags.writeable
+    assert robot.exit_points[0, 0] != again.exit_points[0, 0]   # the original is untouched
+
+
+def test_unknown_names_are_named(robot):
+    with pytest.raises(ParameterError, match='cables.nope.exit_point.x'):
+        ParameterSet(robot, ['cables.nope.exit_point.x'])
+    with pytest.raises(ParameterError, match='platform.wingspan'):
+        ParameterSet(robot, ['platform.wingspan'])
+
+
+@pytest.mark.parametrize('gravity', [True, False])
+def test_physical_jacobian_matches_central_differences(robot, gravity):
+    pset = ParameterSet(robot, parameter_names(robot, ALL_KINDS))
+    pose, tensions, positions = _sample(robot)
+    wrench = None if gravity else np.array([1.0, -2.0, -70.0, 0.3, -0.2, 0.1])
+    wrenches = None if gravity else wrench[None]
+    e, Jx, Jp = model_terms(pset, robot, pose[None], tensions[None], positions[None], wrenches)
+    theta = pset.vector(robot)
+    for j, name in enumerate(pset.names):
+        h = 1e-6 * max(1.0, abs(theta[j]))
+        tp, tm = theta.copy(), theta.copy()
+        tp[j] += h
+        tm[j] -= h
+        ep = model_terms(pset, pset.robot(tp), pose[None], tensions[None], positions[None],
+                         wrenches, want_parameters=False)[0]
+        em = model_terms(pset, pset.robot(tm), pose[None], tensions[None], positions[None],
+                         wrenches, want_parameters=False)[0]
+        fd = (ep - em)[0] / (2 * h)
+        np.testing.assert_allclose(Jp[0, :, j], fd, rtol=1e-5, atol=1e-7 * max(1, abs(fd).max()),
+                                   err_msg=name)
+    # the state Jacobian is the model kernel's, rescaled: check one column too
+    h = 1e-7
+    dp = np.zeros(6)
+    dp[4] = h
+    ep = model_terms(pset, robot, (pose + dp)[None], tensions[None], positions[None], wrenches,
+                     want_parameters=False)[0]
+    em = model_terms(pset, robot, (pose - dp)[None], tensions[None], positions[None], wrenches,
+                     want_parameters=False)[0]
+    np.testing.assert_allclose(Jx[0, :, 4], (ep - em)[0] / (2 * h), rtol=1e-5, atol=1e-6)
+
+
+def test_physical_residuals_are_the_models(robot):
+    pset = ParameterSet(robot)
+    model = KinetostaticModel(robot)
+    pose, tensions, positions = _sample(robot)
+    e = model_terms(pset, robot, pose[None], tensions[None], positions[None])[0][0]
+    lengths = robot.undeformed_lengths_from_positions(positions)
+    length_res, wrench_res = model.split_residuals(model.residuals(pose, tensions, lengths))
+    np.testing.assert_allclose(e[:robot.num_cables], length_res, atol=1e-14)
+    np.testing.assert_allclose(e[robot.num_cables:], wrench_res, atol=1e-10)
+
+
+def test_normalized_jacobian_matches_central_differences(robot):
+    names = parameter_names(robot, ALL_KINDS)
+    model = KinetostaticModel(robot)
+    pose, tensions, positions = _sample(robot)
+    lengths = robot.undeformed_lengths_from_positions(positions)
+    J = residual_parameter_jacobian(model, names, pose, tensions, lengths)
+    pset = ParameterSet(robot, names)
+    theta = pset.vector(robot)
+    for j, name in enumerate(names):
+        h = 1e-6 * max(1.0, abs(theta[j]))
+        out = []
+        for sign in (1, -1):
+            t = theta.copy()
+            t[j] += sign * h
+            rob = pset.robot(t)
+            # the encoder positions are the data: lengths follow the perturbed offsets/gains
+            out.append(KinetostaticModel(rob).residuals(
+                pose, tensions, rob.undeformed_lengths_from_positions(positions)))
+        fd = (out[0] - out[1]) / (2 * h)
+        np.testing.assert_allclose(J[:, j], fd, rtol=1e-5, atol=1e-7 * max(1, abs(fd).max()),
+                                   err_msg=name)
