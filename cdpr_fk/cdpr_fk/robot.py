@@ -18,7 +18,10 @@ GRAVITY = 9.81  # m/s^2, the paper's g (eq. 10)
 
 _ROBOTS_DIR = Path(__file__).resolve().parent / "robots"
 
-_TOP_KEYS = {"robot", "platform", "cable_properties", "cables"}
+_TOP_KEYS = {"robot", "platform", "cable_properties", "cables", "calibration"}
+#: Keys of the optional ``calibration:`` record written by cdpr_calibrate.
+_CALIBRATION_KEYS = {"parameter_names", "nominal_values", "fitted_values", "standard_deviations",
+                     "covariance", "tool", "recording", "nominal_robot", "simulated", "notes"}
 _ROBOT_KEYS = {"name", "base_frame", "platform_frame"}
 _PLATFORM_KEYS = {"mass", "center_of_mass", "characteristic_length"}
 _CABLE_PROPERTY_KEYS = {"elastic_modulus", "diameter", "tension_min", "tension_max"}
@@ -68,6 +71,8 @@ class Robot:
     characteristic_length: float
     gravity: float = GRAVITY
     source: str = field(default="<memory>")
+    #: The file's ``calibration:`` record (dict) when it was written by cdpr_calibrate, else None.
+    calibration: dict | None = None
 
     @property
     def num_cables(self) -> int:
@@ -231,6 +236,10 @@ def robot_from_dict(data: Any, source: str = "<memory>") -> Robot:
         a.setflags(write=False)
         return a
 
+    calibration = None
+    if "calibration" in top:
+        calibration = _check_calibration(mapping(top["calibration"], "calibration",
+                                                 _CALIBRATION_KEYS), fail)
     exits_arr = np.array(exits)
     for a in (exits_arr, anchors_arr, com):
         a.setflags(write=False)
@@ -241,4 +250,94 @@ def robot_from_dict(data: Any, source: str = "<memory>") -> Robot:
                  tension_min=arr(props["tension_min"]), tension_max=arr(props["tension_max"]),
                  length_offset=arr(props["length_offset"]),
                  length_per_unit=arr(props["length_per_unit"]),
-                 characteristic_length=r, source=source)
+                 characteristic_length=r, source=source, calibration=calibration)
+
+
+def _check_calibration(record: dict, fail) -> dict:
+    """Validate the ``calibration:`` record: names, stds and covariance of one size P."""
+    names = record.get("parameter_names")
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise fail("calibration.parameter_names", "must be a list of parameter names")
+    size = len(names)
+    for key in ("nominal_values", "fitted_values", "standard_deviations"):
+        if key in record:
+            v = record[key]
+            if not isinstance(v, list) or len(v) != size:
+                raise fail(f"calibration.{key}", f"must be a list of {size} numbers "
+                           "(one per parameter name)")
+    if "covariance" in record:
+        c = record["covariance"]
+        if not isinstance(c, list) or len(c) != size or any(
+                not isinstance(row, list) or len(row) != size for row in c):
+            raise fail("calibration.covariance", f"must be {size} rows of {size} numbers")
+    return record
+
+
+def robot_to_dict(robot: Robot, calibration: dict | None = None) -> dict:
+    """
+    The robot-file mapping (INTERFACE.md schema) of a Robot, full float precision.
+
+    Cable properties equal on every cable go under ``cable_properties``, the
+    others on each cable; ``characteristic_length`` is always written so that
+    the file means the same model after a change of the anchor points.
+    """
+    def fl(v):
+        return [float(x) for x in v]
+
+    shared, per_cable = {}, []
+    for key in ("elastic_modulus", "diameter", "tension_min", "tension_max"):
+        values = np.asarray(getattr(robot, key), dtype=float)
+        if np.all(values == values[0]):
+            shared[key] = float(values[0])
+        else:
+            per_cable.append(key)
+    cables = []
+    for i, name in enumerate(robot.cable_names):
+        cable = {"name": name, "joint": robot.joint_names[i],
+                 "exit_point": fl(robot.exit_points[i]),
+                 "anchor_point": fl(robot.anchor_points[i]),
+                 "length_offset": float(robot.length_offset[i]),
+                 "length_per_unit": float(robot.length_per_unit[i])}
+        for key in per_cable:
+            cable[key] = float(getattr(robot, key)[i])
+        cables.append(cable)
+    data = {"robot": {"name": robot.name, "base_frame": robot.base_frame,
+                      "platform_frame": robot.platform_frame},
+            "platform": {"mass": float(robot.mass),
+                         "center_of_mass": fl(robot.center_of_mass),
+                         "characteristic_length": float(robot.characteristic_length)},
+            "cable_properties": shared, "cables": cables}
+    record = calibration if calibration is not None else robot.calibration
+    if record is not None:
+        data["calibration"] = record
+    return data
+
+
+def save_robot(robot: Robot, path: str | Path, calibration: dict | None = None,
+               header: str = "") -> Path:
+    """
+    Write ``robot`` as a robot file readable by :func:`load_robot`, atomically.
+
+    ``calibration`` (or ``robot.calibration``) becomes the top-level
+    ``calibration:`` record; ``header`` is written first as ``#`` comment lines.
+    The file is written to a temporary file beside ``path`` and renamed.
+    """
+    import os
+    import tempfile
+    path = Path(path)
+    data = robot_to_dict(robot, calibration)
+    robot_from_dict(data, source=str(path))          # what we write must load
+    comment = "".join(f"# {line}\n" for line in header.splitlines())
+    text = comment + yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=100)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent or ".")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    return path
