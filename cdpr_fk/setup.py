@@ -8,7 +8,7 @@ package_name = 'cdpr_fk'
 setup(
     name=package_name,
     version='0.1.0',
-    packages=['cdpr_fk', 'cdpr_fk.nodes'],
+    packages=['cdpr_fk', 'cdpr_fk.nodes', 'cdpr_fk.tools'],
     package_data={'cdpr_fk': ['robots/*.yaml']},
     include_package_data=True,
     data_files=[
@@ -30,6 +30,7 @@ setup(
             'replay_node = cdpr_fk.nodes.replay_node:main',
             'compare_node = cdpr_fk.nodes.compare_node:main',
             'cdpr_sim = cdpr_fk.nodes.sim_recording:main',
+            'cdpr_calibrate = cdpr_fk.tools.calibrate:main',
         ],
     },
 )

@@ -502,10 +502,12 @@ class FKErrors:
         }
 
 
-def fk_errors(robot: Robot, meas: Measurements) -> FKErrors:
+def fk_errors(robot: Robot, meas: Measurements, start_from_tracker: bool = True) -> FKErrors:
     """
-    Run FK (warm-started Newton, cold start first) with ``robot`` over ``meas``.
+    Run FK (warm-started Newton) with ``robot`` over ``meas``.
 
+    The first sample starts from the tracker pose (as fk_node with ``initial_pose``)
+    or, with ``start_from_tracker=False`` or if that fails, from a cold start.
     Compares to the tracker (positions; orientations if 6-DOF) and the load
     cells. A sample whose solve fails is counted and the next one cold-started.
     """
@@ -521,6 +523,8 @@ def fk_errors(robot: Robot, meas: Measurements) -> FKErrors:
         result = None
         if solver.initialized:
             result = solver.solve(la, wrench)
+        elif start_from_tracker and np.isfinite(meas.tracker_poses[k]).all():
+            result = solver.initialize(meas.tracker_poses[k], None, la, wrench)
         if result is None or not result.acceptable:
             result = cold_start(model, la, wrench)
             if result.acceptable:

@@ -331,6 +331,7 @@ def save_robot(robot: Robot, path: str | Path, calibration: dict | None = None,
     text = comment + yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=100)
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent or ".")
     try:
+        os.fchmod(fd, 0o644)
         with os.fdopen(fd, "w") as f:
             f.write(text)
         os.replace(tmp, path)

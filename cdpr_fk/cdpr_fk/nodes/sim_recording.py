@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-PATHS = ('spiral', 'spiral-dense', 'static-poses')
+PATHS = ('spiral', 'spiral-dense', 'static-poses', 'calibration-poses')
 PROTOCOLS = ('gravity', 'fixed_tension')
 DEFAULT_START_TIME = 1_700_000_000.0  # s, fixed so that files are reproducible
 
@@ -92,6 +92,55 @@ class NoiseSettings:
         }
 
 
+#: Default tolerances of a "true" robot around the nominal (``--perturb-seed``): 1 sigma per
+#: parameter kind; length_per_unit and mass relative. Realistic for a lab-built robot.
+DEFAULT_TOLERANCES = {'exit_point': 5e-3, 'anchor_point': 2e-3, 'length_offset': 5e-3,
+                      'length_per_unit': 0.005, 'center_of_mass': 5e-3, 'mass': 0.01,
+                      'stiffness_factor': 0.10}
+
+
+def perturbed_robot(nominal, tolerances: dict, seed: int):
+    """The nominal robot with every parameter kind moved by Gaussian errors (1 sigma = tolerance)."""
+    from cdpr_fk.parameters import ALL_KINDS, parameter_names, ParameterSet
+    pset = ParameterSet(nominal, parameter_names(nominal, ALL_KINDS))
+    rng = np.random.default_rng(seed)
+    theta = pset.vector(nominal)
+    for j, kind in enumerate(pset.kinds):
+        scale = abs(theta[j]) if kind in ('length_per_unit', 'mass') else 1.0
+        theta[j] += rng.normal() * tolerances.get(kind, 0.0) * scale
+    return pset.robot(theta)
+
+
+def calibration_pose_waypoints(model, count: int, seed: int, rate_hz: float, hold_s: float,
+                               transition_s: float, half_size=(0.4, 0.3), z_range=(0.75, 1.45),
+                               yaw_max: float = 0.04):
+    """``count`` random feasible static poses (gravity equilibria in limits, stable), with holds.
+
+    Positions uniform in a box centred under the exit points (half sizes in m), heights in
+    ``z_range``, yaw uniform in +-``yaw_max`` rad; infeasible draws are skipped.
+    """
+    from cdpr_fk import simulation as sim
+    rng = np.random.default_rng(seed + 1000)
+    centre = model.exit_points[:, :2].mean(axis=0)
+    poses = []
+    for _ in range(50 * count):
+        if len(poses) == count:
+            break
+        p = np.array([rng.uniform(-half_size[0], half_size[0]),
+                      rng.uniform(-half_size[1], half_size[1]),
+                      rng.uniform(*z_range), rng.uniform(-yaw_max, yaw_max)])
+        wp = np.zeros(6)
+        wp[:2], wp[2], wp[5] = centre + p[:2], p[2], p[3]
+        try:
+            if sim.simulate_path(model, wp[None]).valid.all():
+                poses.append(p)
+        except sim.InfeasiblePose:
+            continue
+    if len(poses) < count:
+        raise RuntimeError(f'only {len(poses)} of {count} random calibration poses are feasible')
+    return static_pose_waypoints(model, rate_hz, hold_s, transition_s, np.array(poses))
+
+
 def _smoothstep(u):
     return u * u * (3.0 - 2.0 * u)
 
@@ -125,8 +174,18 @@ def generate(robot_path: str, path: str = 'spiral', protocol: str = 'gravity',
              rate: float | None = None, seed: int = 0, noise: NoiseSettings | None = None,
              out: str | Path = 'recordings/sim.mcap', n: int = 50, speed: float = 0.1,
              hold: float = 1.0, transition: float = 0.5, start_time: float = DEFAULT_START_TIME,
-             command: str | None = None) -> dict:
-    """Simulate and write ``out`` (.mcap) plus its sidecar ``.yaml``; returns the sidecar dict."""
+             command: str | None = None, true_robot_path: str | None = None,
+             perturb_seed: int | None = None, tolerances: dict | None = None,
+             wrench_topic: bool = True, poses: int = 40) -> dict:
+    """Simulate and write ``out`` (.mcap) plus its sidecar ``.yaml``; returns the sidecar dict.
+
+    With ``true_robot_path`` or ``perturb_seed`` the data come from a "true" robot that
+    differs from ``robot_path`` (the nominal file): that robot file, or the nominal
+    perturbed by ``tolerances`` (default :data:`DEFAULT_TOLERANCES`) with that seed, written
+    beside the recording as ``<name>_true_robot.yaml``. ``wrench_topic=False`` leaves out
+    ``/cdpr/gravity_wrench`` (then FK uses the robot file's weight, as on hardware without a
+    wrench estimate).
+    """
     from builtin_interfaces.msg import Time
     from geometry_msgs.msg import PoseStamped, WrenchStamped
     from sensor_msgs.msg import JointState
@@ -137,8 +196,24 @@ def generate(robot_path: str, path: str = 'spiral', protocol: str = 'gravity',
     from cdpr_msgs_py import conversions as conv
     from cdpr_msgs_py import mcap_io, topics
 
+    from cdpr_fk.robot import save_robot
     noise = noise or NoiseSettings()
-    robot = load_robot(robot_path)
+    nominal = load_robot(robot_path)
+    robot = nominal
+    true_ref = None
+    out_path = Path(out)
+    if true_robot_path is not None:
+        robot = load_robot(true_robot_path)
+        true_ref = str(true_robot_path)
+    elif perturb_seed is not None:
+        tolerances = {**DEFAULT_TOLERANCES, **(tolerances or {})}
+        robot = perturbed_robot(nominal, tolerances, perturb_seed)
+        true_file = out_path.with_name(out_path.stem + '_true_robot.yaml')
+        save_robot(robot, true_file, header=(
+            f'SIMULATED "true" robot of {out_path.name}: the nominal {Path(robot_path).name}\n'
+            f'perturbed with seed {perturb_seed} and 1-sigma tolerances {tolerances}.\n'
+            'Not a measured robot.'))
+        true_ref = true_file.name
     model = KinetostaticModel(robot)
     rng = np.random.default_rng(seed)
     if path == 'spiral':
@@ -152,6 +227,10 @@ def generate(robot_path: str, path: str = 'spiral', protocol: str = 'gravity',
     elif path == 'static-poses':
         rate = rate or 100.0
         waypoints, pose_index = static_pose_waypoints(model, rate, hold, transition)
+    elif path == 'calibration-poses':
+        rate = rate or 100.0
+        waypoints, pose_index = calibration_pose_waypoints(model, poses, seed, rate, hold,
+                                                           transition)
     else:
         raise ValueError(f'unknown path {path!r} (expected one of {", ".join(PATHS)})')
     truth = sim.simulate_path(model, waypoints, protocol=protocol, rate_hz=rate)
@@ -194,7 +273,8 @@ def generate(robot_path: str, path: str = 'spiral', protocol: str = 'gravity',
             stamp = conv.ns_to_stamp(t_ns, Time())
             conv.array_to_wrench_stamped(truth.wrenches[k], stamp=stamp, frame_id=base,
                                          out=wrench_msg)
-            w.add(topics.RECORDED_GRAVITY_WRENCH, wrench_msg, t_ns)
+            if wrench_topic:
+                w.add(topics.RECORDED_GRAVITY_WRENCH, wrench_msg, t_ns)
             js.header.stamp = stamp
             js.position = [float(v) for v in positions[k]]
             w.add(topics.RECORDED_JOINT_STATES, js, t_ns)
@@ -207,7 +287,7 @@ def generate(robot_path: str, path: str = 'spiral', protocol: str = 'gravity',
         count = w.message_count
 
     repo = Path(__file__).resolve().parents[3]
-    rp = Path(robot.source).resolve()
+    rp = Path(nominal.source).resolve()
     try:
         robot_ref = str(rp.relative_to(repo))
     except ValueError:
@@ -218,12 +298,21 @@ def generate(robot_path: str, path: str = 'spiral', protocol: str = 'gravity',
         'recording': out.name,
         'robot_file': robot_ref,
         'robot_name': robot.name,
+        'true_robot_file': true_ref,
+        'true_robot': ('the data come from this robot file, which differs from robot_file '
+                       '(model error as on hardware)' if true_ref else
+                       'none: the data come from robot_file itself'),
+        'gravity_wrench_topic': bool(wrench_topic),
         'generator': {'command': command or '', 'module': 'cdpr_fk.nodes.sim_recording'},
         'path': path,
         'path_settings': ({'n': n} if path == 'spiral' else
                           {'n': n, 'speed_m_s': speed} if path == 'spiral-dense' else
                           {'poses_xyz_yaw_relative_to_centre': STATIC_POSES.tolist(),
-                           'hold_s': hold, 'transition_s': transition}),
+                           'hold_s': hold, 'transition_s': transition}
+                          if path == 'static-poses' else
+                          {'poses': poses, 'hold_s': hold, 'transition_s': transition,
+                           'draw': 'uniform box +-0.4 x +-0.3 m, z 0.75..1.45 m, yaw +-0.04 rad, '
+                                   'infeasible draws skipped'}),
         'protocol': protocol,
         'rate_hz': float(rate),
         'seed': int(seed),
@@ -233,14 +322,15 @@ def generate(robot_path: str, path: str = 'spiral', protocol: str = 'gravity',
         'messages': int(count),
         'duration_s': float((len(truth) - 1) / rate),
         'start_time_s': float(start_time),
-        'topics': {t: topics.RECORDED_TYPES[t] for t in topics.RECORDED_TOPICS},
+        'topics': {t: topics.RECORDED_TYPES[t] for t in topics.RECORDED_TOPICS
+                   if wrench_topic or t != topics.RECORDED_GRAVITY_WRENCH},
         'stamps': 'the four messages of a sample share header.stamp = MCAP log time; '
                   'gravity_wrench is written first',
     }
-    if path == 'static-poses':
+    if path in ('static-poses', 'calibration-poses'):
         sidecar['static_pose_sample_ranges'] = [
             [int(np.flatnonzero(pose_index == k)[0]), int(np.flatnonzero(pose_index == k)[-1])]
-            for k in range(len(STATIC_POSES))]
+            for k in range(int(pose_index.max()) + 1)]
     out.with_suffix('.yaml').write_text(
         '# Sidecar of a SIMULATED cdpr_fk recording (no hardware data).\n'
         + yaml.safe_dump(sidecar, sort_keys=False, default_flow_style=None, width=100))
@@ -275,6 +365,19 @@ def parse_args(argv=None):
     ap.add_argument('--load-cell-mpe', type=float, default=2.0, help='N (2 sigma)')
     ap.add_argument('--start-time', type=float, default=DEFAULT_START_TIME,
                     help='stamp of the first sample, s')
+    ap.add_argument('--true-robot', default=None,
+                    help='robot file the data come from (model error: differs from --robot)')
+    ap.add_argument('--perturb-seed', type=int, default=None,
+                    help='data from the nominal robot perturbed by the tolerances with this seed '
+                         '(written beside the recording as <name>_true_robot.yaml)')
+    ap.add_argument('--tolerance', action='append', default=[], metavar='KIND=SIGMA',
+                    help='1-sigma tolerance of a parameter kind for --perturb-seed (defaults: '
+                         + ', '.join(f'{k}={v}' for k, v in DEFAULT_TOLERANCES.items())
+                         + '; length_per_unit and mass relative)')
+    ap.add_argument('--no-wrench-topic', dest='wrench_topic', action='store_false',
+                    help='do not record /cdpr/gravity_wrench')
+    ap.add_argument('--poses', type=int, default=40,
+                    help='calibration-poses: number of random static poses (default 40)')
     ap.add_argument('--out', required=True, help='output .mcap path')
     return ap.parse_args(argv)
 
@@ -295,13 +398,28 @@ def main(argv=None) -> int:
                           tracker_position=tuple(args.tracker_position),
                           tracker_angle_mpe_deg=args.tracker_angle_mpe,
                           load_cell_mpe=args.load_cell_mpe)
+    tolerances = {}
+    for item in args.tolerance:
+        kind, _, value = item.partition('=')
+        if kind not in DEFAULT_TOLERANCES:
+            print(f'cdpr_sim: error: --tolerance {item}: unknown kind {kind!r} '
+                  f'(known: {", ".join(DEFAULT_TOLERANCES)})', file=sys.stderr)
+            return 1
+        try:
+            tolerances[kind] = float(value)
+        except ValueError:
+            print(f'cdpr_sim: error: --tolerance {item}: {value!r} is not a number',
+                  file=sys.stderr)
+            return 1
     argv_list = sys.argv[1:] if argv is None else list(argv)
     command = 'cdpr_sim ' + ' '.join(shlex.quote(a) for a in argv_list)
     try:
         side = generate(robot, path=args.path, protocol=args.protocol, rate=args.rate,
                         seed=args.seed, noise=noise, out=args.out, n=args.n, speed=args.speed,
                         hold=args.hold, transition=args.transition, start_time=args.start_time,
-                        command=command)
+                        command=command, true_robot_path=args.true_robot,
+                        perturb_seed=args.perturb_seed, tolerances=tolerances,
+                        wrench_topic=args.wrench_topic, poses=args.poses)
     except Exception as exc:
         print(f'cdpr_sim: error: {exc.__class__.__name__}: {exc}', file=sys.stderr)
         return 1

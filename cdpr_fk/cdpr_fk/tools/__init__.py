@@ -1,0 +1,1 @@
+"""Command-line tools of cdpr_fk (no ROS node)."""
