@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv kernels test demo bench clean-ws
+.PHONY: venv kernels test demo bench calibrate-demo bench-calibration clean-ws
 
 venv: $(STAMP)
 
@@ -31,6 +31,18 @@ demo: kernels
 bench: kernels
 	$(PY) bench/paper_spiral.py
 	$(PY) bench/node_rate.py
+
+# Calibrate the CRAFT-like robot on the simulated calibration recording (model error from a
+# perturbed "true" robot) and report FK before/after on the held-out validation recording.
+calibrate-demo: kernels
+	$(VENV)/bin/cdpr_calibrate --robot cdpr_fk/cdpr_fk/robots/craft_like_4c.yaml \
+	  --bag recordings/craft_like_4c_calibration.mcap \
+	  --validation-bag recordings/craft_like_4c_validation.mcap \
+	  --out reports/calibration_demo/craft_like_4c_calibrated.yaml \
+	  --report-dir reports/calibration_demo
+
+bench-calibration: kernels
+	$(PY) bench/calibration.py
 
 clean-ws:
 	rm -rf ros_ws/build ros_ws/install ros_ws/log

@@ -225,12 +225,12 @@ class _Problem:
                           else noise.load_cell_std / counts[:, None] * np.ones((1, m)))
         self.weights = np.ones(len(meas))   # Huber weights of the tracker rows
 
-    def evaluate(self, theta, X, want_jacobian=True):
+    def evaluate(self, theta, X, want_jacobian=True, want_parameters=True):
         """Whitened residual blocks (and Jacobian blocks) at (theta, X)."""
         m, meas = self.m, self.meas
         robot = self.pset.robot(theta)
         e, Jx, Jp = model_terms(self.pset, robot, X[:, :6], X[:, 6:], meas.positions,
-                                meas.wrenches, want_parameters=want_jacobian)
+                                meas.wrenches, want_parameters=want_jacobian and want_parameters)
         rm = e / self.model_std
         tr = X[:, :self.dof] - meas.tracker_poses[:, :self.dof]
         if self.dof == 6:
@@ -254,8 +254,27 @@ class _Problem:
         if self.cells_std is not None:
             for i in range(m):
                 A[:, rows + i, 6 + i] = 1.0 / self.cells_std[:, i]
-        Bm = Jp / self.model_std[None, :, None]
+        Bm = None if Jp is None else Jp / self.model_std[None, :, None]
         return r, rp, A, Bm
+
+    def refine_states(self, theta, X, cost, steps=3):
+        """Gauss-Newton steps on the per-sample states only (theta fixed): back onto the statics.
+
+        The nearly hard wrench rows make the joint steps follow a curved valley; re-solving
+        each sample's small block after a joint step keeps the iterations few.
+        """
+        for _ in range(steps):
+            r, rp, A, _ = self.evaluate(theta, X, want_parameters=False)
+            Hxx = np.einsum('nri,nrj->nij', A, A)
+            idx = np.arange(Hxx.shape[1])
+            Hxx[:, idx, idx] += 1e-12
+            gx = np.einsum('nri,nr->ni', A, r)
+            dX = -np.linalg.solve(Hxx, gx[..., None])[..., 0]
+            new_cost = self.cost(theta, X + dX)
+            if not new_cost < cost:
+                break
+            X, cost = X + dX, new_cost
+        return X, cost
 
     def cost(self, theta, X) -> float:
         r, rp, _, _ = self.evaluate(theta, X, want_jacobian=False)
@@ -273,12 +292,12 @@ class _Problem:
         return Hxx, Hxt, Htt, gx, gt
 
     @staticmethod
-    def reduced(Hxx, Hxt, Htt, gx, gt, lam):
-        """Schur complement on theta: (S, rhs, Hxx^-1) with LM damping ``lam``."""
+    def reduced(Hxx, Hxt, Htt, gx, gt, lam, lam_states=0.0):
+        """Schur complement on theta with LM damping ``lam`` on theta (and ``lam_states`` on X)."""
         nx = Hxx.shape[1]
         idx = np.arange(nx)
         Hd = Hxx.copy()
-        Hd[:, idx, idx] *= 1.0 + lam
+        Hd[:, idx, idx] *= 1.0 + lam_states
         Hd[:, idx, idx] += 1e-12
         Hinv = np.linalg.inv(Hd)
         Y = Hinv @ Hxt                                  # (N, nx, P)
@@ -409,10 +428,12 @@ def calibrate(nominal: Robot, meas: Measurements, names: Sequence[str] | None = 
             if not improved:
                 inner_converged = True   # no descent left at any damping: a minimum
                 break
-            decrease = (cost - new_cost) / max(cost, 1e-300)
+            prev_cost = cost
             theta, X, cost = theta + dtheta, X + dX, new_cost
-            lam = max(lam / 3.0, 1e-9)
-            if decrease < tolerance:
+            X, cost = prob.refine_states(theta, X, cost)
+            decrease = (prev_cost - cost) / max(prev_cost, 1e-300)
+            lam = max(lam / 10.0, 1e-12)
+            if decrease < tolerance or np.max(np.abs(dtheta) / prior_std) < 1e-7:
                 inner_converged = True
                 break
         if not inner_converged:

@@ -55,8 +55,12 @@ def _nearest(stamps: np.ndarray, keys: np.ndarray, tolerance: float) -> np.ndarr
     return np.where(np.abs(keys[j] - stamps) <= tolerance, j, -1)
 
 
-def measurements_from_bag(path: str, robot, args):
-    """Paired :class:`cdpr_fk.calibration.Measurements` from a recording (raw, not averaged)."""
+def measurements_from_bag(path: str, robot, args, calibration_data: bool = True):
+    """
+    Paired :class:`cdpr_fk.calibration.Measurements` from a recording (raw, not averaged).
+
+    ``--position-only`` and ``--no-load-cells`` apply to the calibration data only.
+    """
     from cdpr_fk.calibration import CalibrationError, Measurements
     from cdpr_msgs_py import conversions as conv
     topics = [args.joint_states_topic, args.tracker_topic, args.load_cells_topic,
@@ -101,10 +105,10 @@ def measurements_from_bag(path: str, robot, args):
                                f'of an encoder stamp')
     poses = np.full((len(stamps), 6), np.nan)
     poses[idx >= 0] = tv[idx[idx >= 0]]
-    if args.position_only:
+    if args.position_only and calibration_data:
         poses[:, 3:] = np.nan
     tensions = None
-    if msgs[args.load_cells_topic] and not args.no_load_cells:
+    if msgs[args.load_cells_topic] and not (args.no_load_cells and calibration_data):
         cell_matcher = conv.JointNameMatcher(robot.cable_names)
         ck, cv = series(msgs[args.load_cells_topic],
                         lambda m: cell_matcher.match(m, 'effort')[0])
@@ -248,8 +252,9 @@ def _figures(report_dir: Path, result, before, after):
     axes[2].set_ylabel('mean |tension error|, N')
     axes[2].set_xlabel('validation sample')
     for a in axes:
-        a.set_yscale('log')
-        a.legend()
+        if a.lines and any(np.nanmax(line.get_ydata(), initial=0) > 0 for line in a.lines):
+            a.set_yscale('log')
+            a.legend()
     axes[0].set_title('FK on the validation recording, before and after calibration')
     fig.tight_layout()
     fig.savefig(report_dir / 'validation_errors.png', dpi=120)
@@ -299,7 +304,7 @@ def run(args) -> int:
         after_fit = cal.fk_errors(result.robot, meas).summary()
         validation = before = after = None
         if args.validation_bag:
-            vmeas = measurements_from_bag(args.validation_bag, nominal, args)
+            vmeas = measurements_from_bag(args.validation_bag, nominal, args, False)
             before = cal.fk_errors(nominal, vmeas)
             after = cal.fk_errors(result.robot, vmeas)
             validation = {'recording': str(args.validation_bag), 'nominal': before.summary(),
