@@ -271,6 +271,13 @@ def run(args) -> int:
         print(f'cdpr_calibrate: error: {message}', file=sys.stderr)
         return EXIT_BAD_INPUT
 
+    if args.report_dir:
+        try:
+            Path(args.report_dir).mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            return fail(f'{args.report_dir}: cannot create report directory ({exc.strerror})')
+    if not Path(args.out).resolve().parent.is_dir():
+        return fail(f'{args.out}: its directory does not exist')
     try:
         nominal = load_robot(args.robot)
         priors = {}
