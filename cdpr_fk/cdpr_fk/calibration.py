@@ -527,8 +527,10 @@ def fk_errors(robot: Robot, meas: Measurements, start_from_tracker: bool = True)
     """
     Run FK (warm-started Newton) with ``robot`` over ``meas``.
 
-    The first sample starts from the tracker pose (as fk_node with ``initial_pose``)
-    or, with ``start_from_tracker=False`` or if that fails, from a cold start.
+    The first sample, and any after a failed solve, starts from the tracker pose
+    (as fk_node given ``initial_pose``), or with ``start_from_tracker=False``
+    from a cold start. A sample with no acceptable solution (e.g. a cable
+    that the robot model says is slack) is NaN and counted in ``failures``.
     Compares to the tracker (positions; orientations if 6-DOF) and the load
     cells. A sample whose solve fails is counted and the next one cold-started.
     """
@@ -544,9 +546,10 @@ def fk_errors(robot: Robot, meas: Measurements, start_from_tracker: bool = True)
         result = None
         if solver.initialized:
             result = solver.solve(la, wrench)
-        elif start_from_tracker and np.isfinite(meas.tracker_poses[k]).all():
+        tracked = start_from_tracker and np.isfinite(meas.tracker_poses[k]).all()
+        if (result is None or not result.acceptable) and tracked:
             result = solver.initialize(meas.tracker_poses[k], None, la, wrench)
-        if result is None or not result.acceptable:
+        elif result is None or not result.acceptable:
             result = cold_start(model, la, wrench)
             if result.acceptable:
                 solver.set_state((result.pose, result.tensions))
