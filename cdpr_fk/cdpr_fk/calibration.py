@@ -400,6 +400,7 @@ def calibrate(nominal: Robot, meas: Measurements, names: Sequence[str] | None = 
     X = initial_states(nominal, meas)
     cost = prob.cost(theta, X)
     cost0 = cost
+    X, cost = prob.refine_states(theta, X, cost, steps=10)   # best states of the nominal robot
     lam = 1e-3
     iteration = 0
     converged = False
