@@ -118,7 +118,7 @@ def measurements_from_bag(path: str, robot, args, calibration_data: bool = True)
             tensions[cidx >= 0] = cv[cidx[cidx >= 0]]
     wrenches = None
     if msgs[args.wrench_topic]:
-        wk, wv = series(msgs[args.wrench_topic], conv.wrench_stamped_to_array)
+        wk, wv = series(msgs[args.wrench_topic], lambda m: conv.wrench_stamped_to_array(m)[0])
         # the latest wrench at or before each encoder stamp (as fk_node uses it)
         widx = np.searchsorted(wk, stamps + 1e-9, side='right') - 1
         wrenches = wv[np.clip(widx, 0, None)]
@@ -318,6 +318,8 @@ def run(args) -> int:
                           'calibrated': after.summary()}
     except (RobotFileError, ParameterError, cal.CalibrationError) as exc:
         return fail(str(exc))
+    except Exception as exc:  # noqa: B902 - never a traceback for a recording we cannot use
+        return fail(f'{args.bag}: {exc.__class__.__name__}: {exc}')
     record = {
         'tool': 'cdpr_calibrate',
         'recording': str(args.bag),
