@@ -186,12 +186,18 @@ def average_holds(meas: Measurements, tolerance: np.ndarray, min_samples: int = 
                         np.array([meas.stamps[h].mean() for h in holds]))
 
 
-def count_distinct_poses(positions: np.ndarray, radius: float = 0.01) -> int:
-    """Greedy count of tracker positions (N, 3) at least ``radius`` m from each other."""
-    centres = []
+def count_distinct_poses(positions: np.ndarray, radius: float = 0.01,
+                         stop_at: int | None = None) -> int:
+    """Greedy count of tracker positions (N, 3) at least ``radius`` m from each other.
+
+    Stops counting at ``stop_at`` (enough to know there are that many).
+    """
+    centres = np.empty((0, 3))
     for p in positions:
-        if not centres or np.min(np.linalg.norm(np.array(centres) - p, axis=1)) >= radius:
-            centres.append(p)
+        if len(centres) == 0 or np.min(np.sum((centres - p) ** 2, axis=1)) >= radius**2:
+            centres = np.vstack([centres, p])
+            if stop_at is not None and len(centres) >= stop_at:
+                break
     return len(centres)
 
 
@@ -265,10 +271,10 @@ class _Problem:
         """
         for _ in range(steps):
             r, rp, A, _ = self.evaluate(theta, X, want_parameters=False)
-            Hxx = np.einsum('nri,nrj->nij', A, A)
+            Hxx = A.transpose(0, 2, 1) @ A
             idx = np.arange(Hxx.shape[1])
             Hxx[:, idx, idx] += 1e-12
-            gx = np.einsum('nri,nr->ni', A, r)
+            gx = (A.transpose(0, 2, 1) @ r[..., None])[..., 0]
             dX = -np.linalg.solve(Hxx, gx[..., None])[..., 0]
             new_cost = self.cost(theta, X + dX)
             if not new_cost < cost:
@@ -282,12 +288,13 @@ class _Problem:
 
     def normal_blocks(self, r, rp, A, Bm):
         m = self.m
-        Hxx = np.einsum('nri,nrj->nij', A, A)
-        Hxt = np.einsum('nri,nrj->nij', A[:, :m + 6], Bm)
+        At = A.transpose(0, 2, 1)
+        Hxx = At @ A
+        Hxt = At[:, :, :m + 6] @ Bm
         P = Bm.shape[2]
         Bf = Bm.reshape(-1, P)
         Htt = Bf.T @ Bf + np.diag(1.0 / self.prior_std**2)
-        gx = np.einsum('nri,nr->ni', A, r)
+        gx = (At @ r[..., None])[..., 0]
         gt = Bf.T @ r[:, :m + 6].reshape(-1) + rp / self.prior_std
         return Hxx, Hxt, Htt, gx, gt
 
@@ -305,7 +312,7 @@ class _Problem:
         S = Htt.copy()
         S[np.arange(P), np.arange(P)] *= 1.0 + lam
         S -= Hxt.reshape(-1, P).T @ Y.reshape(-1, P)
-        hg = np.einsum('nij,nj->ni', Hinv, gx)
+        hg = (Hinv @ gx[..., None])[..., 0]
         rhs = gt - Hxt.reshape(-1, P).T @ hg.reshape(-1)
         return S, rhs, Hinv, hg, Y
 
@@ -387,8 +394,8 @@ def calibrate(nominal: Robot, meas: Measurements, names: Sequence[str] | None = 
     pset = ParameterSet(nominal, names)
     P = len(pset)
     dof = 6 if meas.six_dof else 3
-    distinct = count_distinct_poses(meas.tracker_poses[:, :3])
     needed = math.ceil(P / dof) + 1
+    distinct = count_distinct_poses(meas.tracker_poses[:, :3], stop_at=needed)
     if distinct < needed:
         raise CalibrationError(
             f'{distinct} distinct tracker poses (10 mm apart) are too few for {P} parameters '
@@ -418,7 +425,7 @@ def calibrate(nominal: Robot, meas: Measurements, names: Sequence[str] | None = 
                 except np.linalg.LinAlgError:
                     lam *= 10.0
                     continue
-                dX = -(hg + np.einsum('nij,j->ni', Y, dtheta))
+                dX = -(hg + Y @ dtheta)
                 new_cost = prob.cost(theta + dtheta, X + dX)
                 if np.isfinite(new_cost) and new_cost < cost:
                     improved = True

@@ -16,11 +16,17 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 from pathlib import Path
 import sys
 import time
 
-import numpy as np
+# The fit multiplies many small matrices: BLAS threads only add overhead (and are 20-100x
+# slower when the cores are shared). Set before numpy loads; an explicit setting wins.
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+os.environ.setdefault('OMP_NUM_THREADS', '1')
+
+import numpy as np  # noqa: E402
 
 EXIT_BAD_INPUT = 2
 
