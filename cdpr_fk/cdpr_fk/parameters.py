@@ -237,8 +237,48 @@ def rotation_matrices(angles: np.ndarray) -> np.ndarray:
     return R
 
 
+def has_pulleys(robot: Robot) -> bool:
+    """
+    True if the robot has swivel pulleys (any Robot field named ``*pulley*`` set).
+
+    Written without knowing the field's layout so that it keeps working when pulleys are
+    added to :class:`Robot`: the analytic geometry derivatives below are those of the
+    straight cable, so with pulleys :func:`model_terms` differentiates numerically.
+    """
+    for f in dataclasses.fields(robot):
+        if 'pulley' in f.name:
+            value = getattr(robot, f.name)
+            if value is None:
+                continue
+            try:
+                arr = np.asarray(value, dtype=float)
+            except (TypeError, ValueError):
+                return True
+            if arr.size and np.any(np.isfinite(arr) & (arr != 0.0)):
+                return True
+    return False
+
+
+def _finite_difference_parameters(pset, robot, poses, tensions, positions, wrenches):
+    """d e / d theta by central differences of the compiled kernel, (N, m+6, P)."""
+    theta = pset.vector(robot)
+    n, m = len(poses), robot.num_cables
+    out = np.empty((n, m + 6, len(pset)))
+    for j in range(len(pset)):
+        h = 1e-6 * max(1.0, abs(theta[j]))
+        tp, tm = theta.copy(), theta.copy()
+        tp[j] += h
+        tm[j] -= h
+        ep = model_terms(pset, pset.robot(tp, robot), poses, tensions, positions, wrenches,
+                         want_parameters=False)[0]
+        em = model_terms(pset, pset.robot(tm, robot), poses, tensions, positions, wrenches,
+                         want_parameters=False)[0]
+        out[:, :, j] = (ep - em) / (2.0 * h)
+    return out
+
+
 def model_terms(pset: ParameterSet, robot: Robot, poses, tensions, positions, wrenches=None,
-                want_parameters: bool = True):
+                want_parameters: bool = True, finite_differences: bool | None = None):
     """
     Physical equilibrium residuals and their Jacobians for N samples.
 
@@ -256,6 +296,9 @@ def model_terms(pset: ParameterSet, robot: Robot, poses, tensions, positions, wr
         its centre of mass (then mass and centre of mass enter the residuals).
     want_parameters : bool
         Also compute the parameter Jacobian.
+    finite_differences : bool or None
+        Parameter Jacobian by central differences of the compiled kernel instead of the
+        analytic straight-cable formulas; None: only for a robot with pulleys.
 
     Returns
     -------
@@ -291,6 +334,11 @@ def model_terms(pset: ParameterSet, robot: Robot, poses, tensions, positions, wr
     Jx = J * row_scale[None, :, None]
     if not want_parameters:
         return e, Jx, None
+    if finite_differences is None:
+        finite_differences = has_pulleys(robot)
+    if finite_differences:
+        return e, Jx, _finite_difference_parameters(pset, robot, poses, tensions, positions,
+                                                    wrenches)
     Jp = np.zeros((n, m + 6, len(pset)))
     R = rotation_matrices(poses[:, 3:6])
     rb = np.einsum('nkj,ij->nik', R, robot.anchor_points)              # (N, m, 3)

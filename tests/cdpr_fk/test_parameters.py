@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from cdpr_fk.kinetostatics import KinetostaticModel
-from cdpr_fk.parameters import (ALL_KINDS, model_terms, parameter_names, ParameterError,
+from cdpr_fk.parameters import (ALL_KINDS, has_pulleys, model_terms, parameter_names, ParameterError,
                                 ParameterSet, residual_parameter_jacobian)
 from cdpr_fk.robot import load_robot, packaged_robot_path
 
@@ -108,3 +108,14 @@ def test_normalized_jacobian_matches_central_differences(robot):
         fd = (out[0] - out[1]) / (2 * h)
         np.testing.assert_allclose(J[:, j], fd, rtol=1e-5, atol=1e-7 * max(1, abs(fd).max()),
                                    err_msg=name)
+
+
+def test_finite_difference_fallback_agrees_with_the_analytic_jacobian(robot):
+    # the path taken for robots with pulleys (whose geometry derivatives are not written out)
+    pset = ParameterSet(robot, parameter_names(robot, ALL_KINDS))
+    pose, tensions, positions = _sample(robot)
+    analytic = model_terms(pset, robot, pose[None], tensions[None], positions[None])[2]
+    numeric = model_terms(pset, robot, pose[None], tensions[None], positions[None],
+                          finite_differences=True)[2]
+    np.testing.assert_allclose(numeric, analytic, rtol=1e-5, atol=1e-6)
+    assert not has_pulleys(robot)
