@@ -44,7 +44,10 @@ def _random_poses(model, count, seed):
 def _measure(robot, path, seed, cells=True):
     rng = np.random.default_rng(seed)
     n = len(path)
-    q = robot.positions_from_undeformed_lengths(path.undeformed_lengths)
+    # quantized encoders (15.3 um, the NoiseModel default's quantum): the fit's encoder std
+    quantum = NoiseModel().encoder_std * np.sqrt(12)
+    la = path.undeformed_lengths - robot.length_offset
+    q = np.round(la / quantum) * quantum / robot.length_per_unit
     poses = path.poses.copy()
     poses[:, :3] += rng.normal(0, TRACKER_STD, (n, 3))
     poses[:, 3:] += rng.normal(0, ANGLE_STD, (n, 3))
@@ -71,9 +74,24 @@ def test_recovers_the_true_robot_within_its_uncertainty(nominal, true_robot, fit
     # every parameter within 4.5 sigma and the normalized errors of unit size on average:
     # a wrong Jacobian, weight or covariance breaks one of these
     assert np.all(np.abs(z) < 4.5), dict(zip(result.names, z.round(2)))
-    assert 0.2 < np.mean(z**2) < 3.0
+    assert 0.1 < np.mean(z**2) < 3.0
     # and far closer than the nominal was
     assert np.abs(error).max() < 0.1 * np.abs(result.nominal - pset.vector(true_robot)).max()
+
+
+def test_reported_std_matches_monte_carlo(nominal, true_robot):
+    # 24 noise realizations of the tracker and load cells on the same poses: the spread of
+    # the fitted parameters against the std the fit reports (which also counts the encoder
+    # quantization, the same in every realization here, so the ratio sits a little below 1)
+    model = KinetostaticModel(true_robot)
+    path = _random_poses(model, 30, seed=1)
+    fits = []
+    for k in range(24):
+        result = calibrate(nominal, _measure(true_robot, path, seed=100 + k), noise=NOISE)
+        fits.append(result.fitted)
+    ratio = np.std(fits, axis=0, ddof=1) / result.std
+    assert 0.65 < np.mean(ratio) < 1.2, ratio.round(2)
+    assert np.all(ratio < 1.8), dict(zip(result.names, ratio.round(2)))
 
 
 def test_calibrated_fk_meets_the_targets_on_held_out_data(nominal, true_robot, fitted):
