@@ -44,8 +44,9 @@ def test_console_scripts():
         'replay_node = cdpr_fk.nodes.replay_node:main',
         'compare_node = cdpr_fk.nodes.compare_node:main',
         'cdpr_sim = cdpr_fk.nodes.sim_recording:main',
+        'cdpr_calibrate = cdpr_fk.tools.calibrate:main',
     ])
-    assert ast.literal_eval(kw['packages']) == ['cdpr_fk', 'cdpr_fk.nodes']
+    assert ast.literal_eval(kw['packages']) == ['cdpr_fk', 'cdpr_fk.nodes', 'cdpr_fk.tools']
 
 
 def test_launch_file_declares_arguments_and_nodes():
