@@ -554,9 +554,10 @@ def fk_errors(robot: Robot, meas: Measurements, start_from_tracker: bool = True)
         result = None
         if solver.initialized:
             result = solver.solve(la, wrench)
-        tracked = start_from_tracker and np.isfinite(meas.tracker_poses[k]).all()
+        tracked = start_from_tracker and np.isfinite(meas.tracker_poses[k, :3]).all()
         if (result is None or not result.acceptable) and tracked:
-            result = solver.initialize(meas.tracker_poses[k], None, la, wrench)
+            start = np.nan_to_num(meas.tracker_poses[k])   # position-only: level start
+            result = solver.initialize(start, None, la, wrench)
         elif result is None or not result.acceptable:
             result = cold_start(model, la, wrench)
             if result.acceptable:
