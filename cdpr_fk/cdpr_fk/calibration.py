@@ -88,7 +88,7 @@ class Measurements:
         return bool(np.isfinite(self.tracker_poses[:, 3:]).all())
 
     def subset(self, index) -> 'Measurements':
-        """The samples ``index`` (array of indices or mask)."""
+        """Return the samples ``index`` (array of indices or mask)."""
         def pick(a):
             return None if a is None else np.asarray(a)[index]
         return Measurements(self.positions[index], self.tracker_poses[index], pick(self.tensions),
@@ -147,7 +147,7 @@ def default_parameter_names(robot: Robot, with_load_cells: bool) -> list[str]:
 
 def find_holds(positions: np.ndarray, tolerance: np.ndarray, min_samples: int = 5) -> list:
     """
-    Runs of consecutive samples whose positions stay within ``tolerance`` of the run's first.
+    Find runs of consecutive samples whose positions stay within ``tolerance`` of the run's first.
 
     positions (N, m), tolerance (m,) in encoder units. Returns a list of index
     arrays, one per run of at least ``min_samples``.
@@ -225,7 +225,8 @@ class _Problem:
         if self.dof == 6:
             tr_std[:, 3:] = noise.tracker_angle_std / counts[:, None]
         self.tracker_std = tr_std
-        self.model_std = np.concatenate([np.full(m, noise.encoder_std), np.full(3, noise.force_std),
+        self.model_std = np.concatenate([np.full(m, noise.encoder_std),
+                                         np.full(3, noise.force_std),
                                          np.full(3, noise.torque_std)])
         self.cells_std = (None if meas.tensions is None
                           else noise.load_cell_std / counts[:, None] * np.ones((1, m)))

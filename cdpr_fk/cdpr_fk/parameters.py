@@ -159,7 +159,7 @@ class ParameterSet:
         return out
 
     def robot(self, theta: np.ndarray, base: Robot | None = None) -> Robot:
-        """theta (P,) -> a new Robot (``base`` or the reference, with these values; read-only arrays)."""
+        """Return a new Robot: ``base`` (or the reference) with theta (P,), arrays read-only."""
         base = base or self.reference
         exits = np.array(base.exit_points, dtype=float)
         anchors = np.array(base.anchor_points, dtype=float)
@@ -239,7 +239,7 @@ def rotation_matrices(angles: np.ndarray) -> np.ndarray:
 
 def has_pulleys(robot: Robot) -> bool:
     """
-    True if the robot has swivel pulleys (any Robot field named ``*pulley*`` set).
+    Tell whether the robot has swivel pulleys (any Robot field named ``*pulley*`` set).
 
     Written without knowing the field's layout so that it keeps working when pulleys are
     added to :class:`Robot`: the analytic geometry derivatives below are those of the
@@ -260,7 +260,7 @@ def has_pulleys(robot: Robot) -> bool:
 
 
 def _finite_difference_parameters(pset, robot, poses, tensions, positions, wrenches):
-    """d e / d theta by central differences of the compiled kernel, (N, m+6, P)."""
+    """Differentiate e by theta with central differences of the compiled kernel, (N, m+6, P)."""
     theta = pset.vector(robot)
     n, m = len(poses), robot.num_cables
     out = np.empty((n, m + 6, len(pset)))
@@ -411,4 +411,3 @@ def residual_parameter_jacobian(model: KinetostaticModel, names: Sequence[str], 
             # the wrench rows are normalized by sqrt(mu) / (m_E g)
             out[m:, j] -= scale[m:] * e[0, m:] / robot.mass
     return out
-

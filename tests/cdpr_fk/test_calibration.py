@@ -195,7 +195,8 @@ def test_bad_data_raise_one_clear_error(nominal, true_robot):
 def test_static_holds_are_averaged():
     rng = np.random.default_rng(0)
     levels = np.array([[1.0, 2.0], [1.5, 2.5], [1.2, 2.2]])
-    positions = np.vstack([np.repeat(levels[0:1], 10, 0), np.linspace(levels[0], levels[1], 5)[1:-1],
+    positions = np.vstack([np.repeat(levels[0:1], 10, 0),
+                           np.linspace(levels[0], levels[1], 5)[1:-1],
                            np.repeat(levels[1:2], 8, 0), np.repeat(levels[2:3], 3, 0)])
     positions = positions + rng.normal(0, 1e-6, positions.shape)
     poses = np.zeros((len(positions), 6))

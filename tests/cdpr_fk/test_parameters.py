@@ -1,9 +1,10 @@
-"""Parameter vector <-> Robot round trips and the analytic parameter Jacobian vs finite differences."""
+"""Parameter vector <-> Robot round trips; the analytic parameter Jacobian vs differences."""
 import numpy as np
 import pytest
 
 from cdpr_fk.kinetostatics import KinetostaticModel
-from cdpr_fk.parameters import (ALL_KINDS, has_pulleys, model_terms, parameter_names, ParameterError,
+from cdpr_fk.parameters import (ALL_KINDS, has_pulleys, model_terms, parameter_names,
+                                ParameterError,
                                 ParameterSet, residual_parameter_jacobian)
 from cdpr_fk.robot import load_robot, packaged_robot_path
 

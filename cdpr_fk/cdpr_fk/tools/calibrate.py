@@ -162,7 +162,8 @@ def parse_args(argv=None):
     ap.add_argument('--tracker-std', type=float, default=noise.tracker_std,
                     help=f'tracker position std, m (default {noise.tracker_std})')
     ap.add_argument('--tracker-std-per-m', type=float, default=noise.tracker_std_per_m,
-                    help=f'tracker std growth per m of distance (default {noise.tracker_std_per_m})')
+                    help='tracker std growth per m of distance '
+                    f'(default {noise.tracker_std_per_m})')
     ap.add_argument('--tracker-position', type=float, nargs=3, default=noise.tracker_position,
                     metavar=('X', 'Y', 'Z'), help='tracker location, m, base frame '
                     f'(default {" ".join(map(str, noise.tracker_position))})')
