@@ -137,6 +137,7 @@ class CalibrationResult:
     residuals: dict = field(default_factory=dict)
     samples: int = 0
     tracker_weights: np.ndarray | None = None
+    residual_count: int = 0       # whitened residuals in the cost (with the priors)
 
 
 def default_parameter_names(robot: Robot, with_load_cells: bool) -> list[str]:
@@ -468,7 +469,7 @@ def calibrate(nominal: Robot, meas: Measurements, names: Sequence[str] | None = 
         poses=X[:, :6].copy(), tensions=X[:, 6:].copy(), iterations=iteration,
         cost_initial=cost0, cost_final=cost,
         unidentifiable=unidentifiable_combinations(S, prior_std, names),
-        samples=len(meas), tracker_weights=prob.weights.copy())
+        samples=len(meas), tracker_weights=prob.weights.copy(), residual_count=r.size + P)
 
 
 def unidentifiable_combinations(S: np.ndarray, prior_std: np.ndarray, names: Sequence[str],

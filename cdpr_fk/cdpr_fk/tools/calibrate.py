@@ -354,6 +354,9 @@ def run(args) -> int:
         'load_cells': meas.tensions is not None, 'wrench_topic': meas.wrenches is not None,
         'fit': {'iterations': result.iterations, 'cost_initial': result.cost_initial,
                 'cost_final': result.cost_final, 'time_s': fit_time,
+                # ~1 when the noise model fits the data; >> 1: model error the parameters
+                # cannot absorb, or stds set too small
+                'cost_per_residual': result.cost_final / max(result.residual_count, 1),
                 'residuals_after': cal.fit_residuals(result, meas)},
         'parameters': [{'name': n, 'nominal': float(a), 'fitted': float(b), 'std': float(s),
                         'prior_std': float(p), 'change': float(b - a)}
