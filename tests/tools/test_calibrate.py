@@ -109,3 +109,33 @@ def test_non_convergence_unknown_keys_and_names(pair, tmp_path):
                          '--parameters', 'exit_point', 'cables.cable_9.length_offset')
     assert code == 2 and 'cable_9' in err and len(err.splitlines()) == 1, err
     assert not out.exists()
+
+
+def test_nearest_stamp_pairing():
+    from cdpr_fk.tools.calibrate import _nearest
+    keys = np.array([0.0, 0.01, 0.02, 0.05])
+    idx = _nearest(np.array([0.0004, 0.0104, 0.016, 0.035, 0.0502, 0.2]), keys, 1e-3)
+    np.testing.assert_array_equal(idx, [0, 1, -1, -1, 3, -1])
+
+
+def test_tracker_dropouts_are_skipped(pair, tmp_path):
+    from cdpr_msgs_py import mcap_io
+    dropped = tmp_path / 'dropouts.mcap'
+    with mcap_io.McapReader(pair / 'cal.mcap') as reader, mcap_io.McapWriter(dropped) as writer:
+        k = 0
+        for r in reader.messages():
+            if r.topic == '/laser_tracker/pose':
+                k += 1
+                if k % 4 == 0:
+                    continue              # every 4th tracker pose lost
+            writer.add(r.topic, mcap_io.deserialize(r), r.log_time)
+    out = tmp_path / 'c.yaml'
+    code = main(['--robot', NOMINAL, '--bag', str(dropped), '--out', str(out), '--report-dir',
+                 str(tmp_path), '--quiet'])
+    assert code == 0
+    report = json.loads((tmp_path / 'calibration.json').read_text())
+    with mcap_io.McapReader(pair / 'cal.mcap') as reader:
+        total = reader.message_count(['/cdpr/joint_states'])
+    assert report['samples']['paired'] == total - total // 4
+    true = load_robot(pair / 'cal_true_robot.yaml')
+    assert np.abs(load_robot(out).exit_points - true.exit_points).max() < 1e-3
