@@ -102,6 +102,7 @@ def main():
     print(cli)
     result = {'command': 'python bench/calibration.py ' + ' '.join(sys.argv[1:]),
               'machine': {'cpus': os.cpu_count(), 'python': platform.python_version(),
+                          'load_average_1_5_15_min_at_end': os.getloadavg(),
                           'processor': platform.processor() or platform.machine()},
               'note': 'fit time of calibrate() only (kernels compiled before); best of '
                       f'{args.repeats}; other helpers share the 2 cores during the run',
@@ -109,7 +110,7 @@ def main():
     results = REPO / 'bench' / 'results'
     (results / 'calibration.json').write_text(json.dumps(result, indent=2))
     lines = ['# Calibration benchmark', '', f'Command: `{result["command"]}`', '',
-             result['note'], '', '| samples | parameters | iterations | fit time (s) | '
+             result['note'] + f' (load average at the end: {os.getloadavg()[0]:.1f}).', '', '| samples | parameters | iterations | fit time (s) | '
              'max exit-point error (mm) |', '|---|---|---|---|---|']
     for r in rows:
         lines.append(f'| {r["samples"]} | {r["parameters"]} | {r["iterations"]} | '
