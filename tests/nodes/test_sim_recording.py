@@ -19,10 +19,10 @@ RECORDINGS = Path(__file__).resolve().parents[2] / 'recordings'
 FILES = sorted(RECORDINGS.glob('*.mcap'))
 
 
-def test_there_are_three_recordings_with_sidecars():
-    assert [f.name for f in FILES] == ['craft_like_4c_hardware_like.mcap',
-                                       'craft_like_4c_spiral.mcap',
-                                       'craft_like_4c_spiral_fixed_tension.mcap']
+def test_every_recording_has_a_simulated_sidecar():
+    assert {'craft_like_4c_hardware_like.mcap', 'craft_like_4c_spiral.mcap',
+            'craft_like_4c_spiral_fixed_tension.mcap', 'craft_like_4c_calibration.mcap',
+            'craft_like_4c_validation.mcap'} <= {f.name for f in FILES}
     for f in FILES:
         assert yaml.safe_load(f.with_suffix('.yaml').read_text())['simulated'] is True
 
