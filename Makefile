@@ -35,7 +35,7 @@ bench: kernels
 # Regenerate the bundled simulated recordings from their sidecars' commands
 # (deterministic: the same code gives the same bytes).
 recordings: kernels
-	$(PY) -m cdpr_fk.nodes.sim_recording --regenerate recordings/*.yaml
+	$(PY) -m cdpr_fk.nodes.sim_recording --regenerate $(filter-out %_true_robot.yaml,$(sort $(wildcard recordings/*.yaml)))
 
 # Calibrate the CRAFT-like robot on the simulated calibration recording (model error from a
 # perturbed "true" robot) and report FK before/after on the held-out validation recording.
