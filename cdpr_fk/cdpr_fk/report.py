@@ -93,10 +93,6 @@ def _stat(values, rms: bool = False) -> dict | None:
     return out
 
 
-def _zero_stat(rms: bool = False) -> dict:
-    return {'mean': 0.0, 'rms': 0.0, 'max': 0.0} if rms else {'mean': 0.0, 'max': 0.0}
-
-
 def compute_summary(s: Samples, unmatched_fk: int = 0, unmatched_ground_truth: int = 0,
                     load_cells_seen: bool | None = None, extra: dict | None = None) -> dict:
     """The summary.json mapping (INTERFACE keys first, then per-cable details).
@@ -106,13 +102,14 @@ def compute_summary(s: Samples, unmatched_fk: int = 0, unmatched_ground_truth: i
     ``cable_length_error_mm`` is None without robot model lengths.
     """
     e = compute_errors(s)
+    # No matched sample: every error is None (null), never a 0.0 that reads as perfect.
     summary: dict = {
         'samples': s.n,
         'unmatched_fk': int(unmatched_fk),
         'unmatched_ground_truth': int(unmatched_ground_truth),
-        'position_error_mm': _stat(e.position_norm_mm, rms=True) or _zero_stat(rms=True),
+        'position_error_mm': _stat(e.position_norm_mm, rms=True) if s.n else None,
         'orientation_error_deg': {
-            ax: (_stat(e.orientation_deg[:, i]) or _zero_stat()) for i, ax in enumerate(AXES)},
+            ax: _stat(e.orientation_deg[:, i]) for i, ax in enumerate(AXES)} if s.n else None,
     }
     has_truth_tension = bool(np.isfinite(s.true_tensions).any())
     if load_cells_seen is False or not has_truth_tension:
@@ -120,7 +117,7 @@ def compute_summary(s: Samples, unmatched_fk: int = 0, unmatched_ground_truth: i
     else:
         summary['tension_error_N'] = _stat(e.tension_N) or None
     summary['position_error_axes_mm'] = {
-        ax: (_stat(e.position_mm[:, i]) or _zero_stat()) for i, ax in enumerate('xyz')}
+        ax: _stat(e.position_mm[:, i]) for i, ax in enumerate('xyz')} if s.n else None
     summary['tension_error_per_cable_N'] = (
         None if summary['tension_error_N'] is None else
         {name: _stat(e.tension_N[:, j]) for j, name in enumerate(s.cable_names)})
@@ -232,12 +229,15 @@ def format_table(summary: dict) -> str:
     lines = [f"samples: {summary['samples']}   unmatched FK: {summary['unmatched_fk']}   "
              f"unmatched ground truth: {summary['unmatched_ground_truth']}",
              f"{'error':<26}{'mean':>16}{'rms':>16}{'max':>16}"]
-    p = summary['position_error_mm']
-    lines.append(f"{'position':<26}{f(p['mean'], 'mm'):>16}{f(p.get('rms'), 'mm'):>16}"
-                 f"{f(p['max'], 'mm'):>16}")
+    p = summary['position_error_mm'] or {}
+    if not summary['samples']:
+        lines.append(f"{'position, orientation':<26}{'(no matched samples)':>48}")
+    lines.append(f"{'position':<26}{f(p.get('mean'), 'mm'):>16}{f(p.get('rms'), 'mm'):>16}"
+                 f"{f(p.get('max'), 'mm'):>16}")
     for ax in AXES:
-        o = summary['orientation_error_deg'][ax]
-        lines.append(f"{ax:<26}{f(o['mean'], 'deg'):>16}{'':>16}{f(o['max'], 'deg'):>16}")
+        o = (summary['orientation_error_deg'] or {}).get(ax) or {}
+        lines.append(f"{ax:<26}{f(o.get('mean'), 'deg'):>16}{'':>16}"
+                     f"{f(o.get('max'), 'deg'):>16}")
     t = summary.get('tension_error_N')
     if t is None:
         lines.append(f"{'tension':<26}{'(no load-cell data)':>48}")

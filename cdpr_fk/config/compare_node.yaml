@@ -17,10 +17,16 @@
     # cable-length error figure. Empty = no cable-length figure. Default "".
     robot_description: ""
 
-    # > 0: write the report and exit 0 after this many matched pose pairs
-    # (count). 0 = run until SIGINT. Default 0.
+    # > 0: the caller expects this many matched pose pairs (count): the node
+    # writes the report and exits 0 as soon as they are matched; if it stops
+    # (SIGINT, idle_timeout) with fewer, the report is still written, a warning
+    # says how many matched, and the exit code is 2. 0 = no expectation: run
+    # until SIGINT or idle_timeout, exit 0. Default 0.
+    # Whatever this is, a report with no matched sample has null errors
+    # (never 0.0) and a warning line in the log.
     expected_samples: 0
 
-    # > 0: write the report and exit 0 after this long without any message (s).
-    # 0 = run until SIGINT. Default 0.0.
+    # > 0: write the report and exit after this long without any message (s)
+    # (exit 0, or 2 if expected_samples were not all matched). 0 = run until
+    # SIGINT. Default 0.0.
     idle_timeout: 0.0

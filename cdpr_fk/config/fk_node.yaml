@@ -59,3 +59,19 @@
     # latency tail at 1 kHz than rclpy.spin) or "rclpy" (rclpy.spin, the
     # general executor; use it if an rclpy release changes the wait-set API).
     executor: lean
+
+    # --- Visualization (RViz, Foxglove; see docs/visualization.md) ---------------
+    # Rate of the cable_markers MarkerArray (ns "cables": one LINE_LIST C_1, B_1,
+    # C_2, B_2, ... coloured by tension; ns "platform": a CUBE), published from a
+    # steady-clock timer with the latest pose's stamp, never per message (Hz).
+    # 0 = no markers (the publisher is not created). Default 30.0.
+    markers_rate: 30.0
+
+    # Broadcast the transform base_frame -> platform_frame of the latest pose on
+    # /tf (bool). Needs tf2_msgs (any ROS 2 install; not on PyPI): without it the
+    # node says so once in the log and publishes no TF. Default true.
+    publish_tf: true
+
+    # Rate of the /tf broadcast (Hz, > 0), from a steady-clock timer; a pose is
+    # broadcast once (tf2 rejects repeated stamps). Default 30.0.
+    tf_rate: 30.0

@@ -42,3 +42,9 @@ RECORDED_TYPES = {
 
 #: Diagnostic status name published by fk_node.
 FK_DIAGNOSTIC_NAME = 'cdpr_fk: solver'
+
+# fk_node visualization and seeding (relative unless absolute)
+CABLE_MARKERS = 'cable_markers'
+TF = '/tf'
+INITIAL_POSE = 'initialpose'
+RESET_SERVICE = '~/reset'

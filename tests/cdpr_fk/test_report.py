@@ -72,7 +72,9 @@ def test_unmatched_counts_and_tension_null_without_load_cells():
     assert out['tension_error_N'] is None and out['tension_error_per_cable_N'] is None
     assert 'no load-cell data' in report.format_table(out)
     empty = report.compute_summary(report.Samples([], np.zeros((0, 6)), np.zeros((0, 6))))
-    assert empty['samples'] == 0 and empty['position_error_mm']['max'] == 0.0
+    assert empty['samples'] == 0 and empty['position_error_mm'] is None
+    assert empty['orientation_error_deg'] is None and empty['position_error_axes_mm'] is None
+    assert empty['tension_error_N'] is None and 'no matched samples' in report.format_table(empty)
 
 
 def test_length_errors_and_report_files(tmp_path):

@@ -6,7 +6,9 @@ output) and the ground truth ``/laser_tracker/pose`` (PoseStamped) and
 ``header.stamp`` within ``stamp_tolerance`` seconds. On shutdown (SIGINT), or
 by itself once ``expected_samples`` pose pairs are matched or nothing arrived
 for ``idle_timeout`` seconds, it writes ``summary.json``, ``samples.csv`` and
-PNG figures to ``report_dir`` and prints the error table.
+PNG figures to ``report_dir`` and prints the error table. A report without
+matched samples has null errors and a warning line; with ``expected_samples``
+> 0 the node exits 2 when fewer pose pairs than that were matched.
 
 The scoring is in :mod:`cdpr_fk.report` (pure numpy); this is the adapter.
 """
@@ -34,6 +36,23 @@ DEFAULTS = {
 #: After the expected pose pairs: how long to wait for their tension pairs (s).
 TENSION_GRACE_S = 1.0
 QUEUE_DEPTH = 1000
+#: Exit code when fewer than ``expected_samples`` pose pairs were matched.
+EXIT_TOO_FEW_SAMPLES = 2
+
+
+def sample_count_problem(matched: int, expected: int, counts: dict) -> str | None:
+    """The warning for a report with no (or too few) matched samples; None if none is due.
+
+    ``counts`` are the messages received per stream (``Collector.counts``).
+    """
+    received = ', '.join(f'{k} {v}' for k, v in counts.items())
+    if matched == 0:
+        return (f'no matched samples (messages received: {received}): the errors in the '
+                'report are null, not measured')
+    if expected > 0 and matched < expected:
+        return (f'only {matched} of expected_samples={expected} pose pairs matched '
+                f'(messages received: {received})')
+    return None
 
 
 def prepare_report_dir(path: str, warn=None) -> Path:
@@ -170,15 +189,20 @@ def main(args=None) -> int:
     dyn = dict(dynamic_typing=True)
     P = ParameterDescriptor
     node.declare_parameter('stamp_tolerance', DEFAULTS['stamp_tolerance'],
-                           P(description='Max stamp difference of a pair (s)', **dyn))
+                           P(description='Max stamp difference of a pair (s). Default 1.0e-4', **dyn))
     node.declare_parameter('report_dir', DEFAULTS['report_dir'],
-                           P(description='Where summary.json, samples.csv, figures go'))
+                           P(description='Where summary.json, samples.csv, figures go (path). '
+                                         'Default reports/latest'))
     node.declare_parameter('robot_description', DEFAULTS['robot_description'],
-                           P(description='Robot YAML; enables the cable-length error'))
+                           P(description='Robot YAML (path); enables the cable-length error. '
+                                         'Default empty = none'))
     node.declare_parameter('expected_samples', DEFAULTS['expected_samples'],
-                           P(description='>0: finish after this many matched pose pairs', **dyn))
+                           P(description='>0: finish after this many matched pose pairs, and exit '
+                                         '2 if fewer were matched (count). Default 0 = no '
+                                         'expectation', **dyn))
     node.declare_parameter('idle_timeout', DEFAULTS['idle_timeout'],
-                           P(description='>0: finish after this long (s) without messages', **dyn))
+                           P(description='>0: finish after this long without messages (s). '
+                                         'Default 0.0 = never', **dyn))
     try:
         tol = float(node.get_parameter('stamp_tolerance').value)
         expected = int(node.get_parameter('expected_samples').value)
@@ -279,6 +303,12 @@ def main(args=None) -> int:
         print(f'report: {paths["summary_json"]}', flush=True)
         if paths['figures']:
             print('figures: ' + ', '.join(str(p) for p in paths['figures']), flush=True)
+        problem = sample_count_problem(col.samples_matched, expected, col.counts)
+        if problem:
+            # the context is shut down by now (SIGINT): rosout is gone, stderr is not
+            print(f'[{NODE_NAME}] warning: {problem}', file=sys.stderr, flush=True)
+        if expected > 0 and col.samples_matched < expected:
+            code = EXIT_TOO_FEW_SAMPLES
     except Exception as exc:
         print(f'[{NODE_NAME}] error: writing the report failed: '
               f'{exc.__class__.__name__}: {exc}', file=sys.stderr, flush=True)

@@ -32,6 +32,9 @@ SOLVERS = ('ufknn', 'newton', 'lsq')
 OPTIMIZERS = ('lm', 'sgd')
 EXECUTORS = ('lean', 'rclpy')
 
+#: Pending seed request of ~/reset: solve the next message by a cold start.
+SEED_COLD_START = 'cold_start'
+
 # Solve outcomes that publish nothing (counted beside the input rejections).
 FAIL_NO_EQUILIBRIUM = 'no_equilibrium'
 FAIL_SOLVER_ERROR = 'solver_error'
@@ -63,6 +66,20 @@ PARAMETERS = {
 
 class ConfigError(ValueError):
     """A parameter value the node cannot run with (reported in one line)."""
+
+
+#: Visualization parameters (name -> (default, description)); the rates take integers too.
+VISUALIZATION_PARAMETERS = {
+    'markers_rate': (30.0, 'Rate of the cable_markers MarkerArray, from a timer (Hz); 0 = no '
+                           'markers. Default 30.0'),
+    'publish_tf': (True, 'Broadcast base_frame -> platform_frame on /tf when tf2_msgs is installed '
+                         '(bool). Default true'),
+    'tf_rate': (30.0, 'Rate of the /tf broadcast of the latest pose, from a timer (Hz); 0 = with '
+                      'every published pose. Default 30.0'),
+}
+
+#: Rejection reason of an initialpose message that is not a finite pose in the base frame.
+REJECT_INITIAL_POSE = 'bad_initialpose'
 
 
 class RingBuffer:
@@ -271,7 +288,9 @@ class FkProcessor:
     def _solve(self, lengths, wrench):
         try:
             with np.errstate(all='ignore'):   # bad inputs overflow; the result says so
-                if not self.solver.initialized:
+                if self._seed_request is not None:
+                    result = self._solve_seed_request(lengths, wrench)
+                elif not self.solver.initialized:
                     result = self._seed(lengths, wrench, use_initial_pose=True)
                 else:
                     result = self._warm_solve(lengths, wrench)
@@ -308,6 +327,75 @@ class FkProcessor:
                     del self.failed[result.status]
                 return reseed
         return None
+
+    # ------------------------------------------------------------- reset and initialpose
+    # Set by the ~/reset service and the initialpose topic (same thread as the
+    # messages: both loops are single-threaded); read by the next _solve.
+    _seed_request = None       # None, SEED_COLD_START or a (6,) pose
+    resets = 0
+    initial_poses_received = 0
+    initial_poses_used = 0
+
+    def request_cold_start(self) -> None:
+        """Forget the warm start: the next message is solved by a cold start."""
+        self.resets += 1
+        self._seed_request = SEED_COLD_START
+
+    def request_initial_pose(self, pose, frame_id: str = '') -> bool:
+        """Solve the next message from ``pose`` [x, y, z, roll, pitch, yaw] (m, rad, base frame).
+
+        That chooses the equilibrium branch the warm start then follows. A
+        pose that is not finite, or in a frame other than the base frame
+        (empty = base frame), is rejected (counted as ``bad_initialpose``).
+        """
+        self.initial_poses_received += 1
+        pose = np.asarray(pose, dtype=float).reshape(-1)
+        if frame_id and frame_id != self.robot.base_frame:
+            self._reject(cv.Rejection(REJECT_INITIAL_POSE,
+                                      f"initialpose in frame '{frame_id}', expected the base "
+                                      f"frame '{self.robot.base_frame}' (no TF lookup)"))
+            return False
+        if pose.shape != (6,) or not np.isfinite(pose).all():
+            self._reject(cv.Rejection(REJECT_INITIAL_POSE, 'initialpose: position and orientation '
+                                                           'must be finite, quaternion non-zero'))
+            return False
+        self._seed_request = pose.copy()
+        self._log('info', 'initialpose', f'initialpose {np.round(pose, 4).tolist()}: the next '
+                                         'message is solved from it')
+        return True
+
+    def _solve_seed_request(self, lengths, wrench):
+        """Solve from the requested initial pose, else by a cold start; result or None.
+
+        A pose that does not converge falls back to a cold start; the request
+        is cleared once a message is solved (a failed cold start leaves a cold
+        start pending: the old warm start stays forgotten).
+        """
+        # the old warm start is never used again: initialize() replaces it
+        request, self._seed_request = self._seed_request, SEED_COLD_START
+        if request is not SEED_COLD_START:
+            result = self.solver.initialize(request, None, lengths, wrench)
+            self._record(result)
+            if result.acceptable:
+                self.initial_poses_used += 1
+                self._seed_request = None
+                self._log('info', 'initialpose', f'solved from initialpose ({result.message})')
+                return result
+            self._log('warn', 'initialpose', f'initialpose did not converge ({result.message}); '
+                                             'trying a cold start')
+        result = self._seed(lengths, wrench, use_initial_pose=False)
+        if result is not None:
+            self._seed_request = None
+        return result
+
+    def _seed_request_values(self) -> list:
+        pending = self._seed_request
+        text = 'none' if pending is None else (
+            'cold start' if pending is SEED_COLD_START else 'initialpose')
+        return [('resets', str(self.resets)),
+                ('initial poses received', str(self.initial_poses_received)),
+                ('initial poses used', str(self.initial_poses_used)),
+                ('pending seed', text)]
 
     # ------------------------------------------------------------- diagnostics
     def wrench_is_stale(self) -> bool:
@@ -357,6 +445,7 @@ class FkProcessor:
             ('stable', str(bool(stability > 0)).lower() if math.isfinite(stability) else 'unknown'),
             ('last error', self.last_error),
         ]
+        values += self._seed_request_values()
         for reason in cv.REJECTION_REASONS:
             values.append((f'rejected {reason}', str(self.rejected.get(reason, 0))))
         for reason, count in sorted(self.rejected.items()):
@@ -471,6 +560,8 @@ def _make_node_class():
             # steady clock: diagnostics keep coming while /clock is paused
             self.create_timer(float(p['diagnostics_period']), self._publish_diagnostics,
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self._setup_seed_requests()
+            self._setup_visualization()
             initial_txt = 'cold start' if self.processor.initial_pose is None else \
                 f'initial pose {self.processor.initial_pose.tolist()}'
             self.get_logger().info(
@@ -518,6 +609,125 @@ def _make_node_class():
             msg.header.stamp = self.get_clock().now().to_msg()
             msg.status = [self.processor.diagnostic_status()]
             self.diag_pub.publish(msg)
+
+        # ------------------------------------------------- ~/reset and initialpose
+        def _setup_seed_requests(self) -> None:
+            from geometry_msgs.msg import PoseWithCovarianceStamped
+            from rclpy.qos import QoSProfile
+            from std_srvs.srv import Trigger
+            self._reset_srv = self.create_service(Trigger, topics.RESET_SERVICE, self._on_reset)
+            # reliable, volatile: what RViz's "2D Pose Estimate" tool publishes with
+            self._initial_pose_sub = self.create_subscription(
+                PoseWithCovarianceStamped, topics.INITIAL_POSE, self._on_initial_pose,
+                QoSProfile(depth=10))
+
+        def _on_reset(self, request, response):
+            self.processor.request_cold_start()
+            response.success = True
+            response.message = ('warm start forgotten: the next joint_states message is solved '
+                                'by a cold start')
+            self.get_logger().info(f'~/reset: {response.message}')
+            return response
+
+        def _on_initial_pose(self, msg) -> None:
+            from cdpr_msgs_py import rviz
+            self.processor.request_initial_pose(rviz.pose_with_covariance_to_array(msg),
+                                                msg.header.frame_id)
+
+        # ------------------------------------------------- cable_markers and /tf
+        def _setup_visualization(self) -> None:
+            """Marker and TF publishers, each driven by its own steady-clock timer."""
+            from rclpy.qos import QoSProfile
+
+            from cdpr_msgs_py import rviz
+            p = {}
+            for name, (default, text) in VISUALIZATION_PARAMETERS.items():
+                self.declare_parameter(name, default, ParameterDescriptor(
+                    description=text, dynamic_typing=isinstance(default, float)))
+                p[name] = self.get_parameter(name).value
+            try:
+                markers_rate, tf_rate = float(p['markers_rate']), float(p['tf_rate'])
+            except (TypeError, ValueError):
+                raise ConfigError(f"parameters markers_rate and tf_rate must be numbers (Hz), got "
+                                  f"{p['markers_rate']!r} and {p['tf_rate']!r}") from None
+            if not isinstance(p['publish_tf'], bool):
+                raise ConfigError(f"parameter publish_tf must be true or false, got {p['publish_tf']!r}")
+            if not (math.isfinite(markers_rate) and markers_rate >= 0):
+                raise ConfigError(f'parameter markers_rate must be >= 0 Hz, got {markers_rate}')
+            if not (math.isfinite(tf_rate) and tf_rate > 0):
+                raise ConfigError(f'parameter tf_rate must be > 0 Hz, got {tf_rate}')
+            robot, model = self.processor.robot, self.processor.model
+            self._box = rviz.platform_box(model.anchor_points)
+            # swivel pulleys: C_i moves with the pose; without them C_i = A_i
+            self._leave_points = getattr(model, 'cable_leave_points', None)
+            self._viz_failed = False
+            steady = Clock(clock_type=ClockType.STEADY_TIME)
+            self.markers_pub = None
+            if markers_rate > 0:
+                from visualization_msgs.msg import MarkerArray
+                self.markers_pub = self.create_publisher(MarkerArray, topics.CABLE_MARKERS,
+                                                         QoSProfile(depth=10))
+                self.create_timer(1.0 / markers_rate, self._publish_markers, clock=steady)
+            self.tf_pub = None
+            self._tf_stamp_ns = None
+            if p['publish_tf']:
+                try:
+                    from tf2_msgs.msg import TFMessage
+                except ImportError:
+                    self.get_logger().info(
+                        f"publish_tf: tf2_msgs cannot be imported, so no {robot.base_frame} -> "
+                        f"{robot.platform_frame} transform on {topics.TF} (install tf2_msgs, "
+                        "e.g. ros-jazzy-tf2-msgs; cable_markers and platform_pose are in "
+                        "the base frame and need no TF)")
+                else:
+                    # tf2_ros.TransformBroadcaster's QoS: reliable, volatile, depth 100
+                    self.tf_pub = self.create_publisher(TFMessage, topics.TF, QoSProfile(depth=100))
+                    self._tf_msg = TFMessage(transforms=[rviz.pose_to_transform(
+                        np.zeros(6), self.processor.pose_msg.header.stamp, robot.base_frame,
+                        robot.platform_frame)])
+                    self.create_timer(1.0 / tf_rate, self._publish_tf, clock=steady)
+
+        def _latest_pose(self):
+            """(pose (6,), tensions (m,), stamp) of the last published pose, or None."""
+            accepted = self.processor.last_accepted
+            if accepted is None:
+                return None
+            return accepted[0].pose, accepted[0].tensions, self.processor.pose_msg.header.stamp
+
+        def _publish_markers(self) -> None:
+            from cdpr_msgs_py import rviz
+            latest = self._latest_pose()
+            if latest is None:
+                return
+            pose, tensions, stamp = latest
+            try:
+                model, robot = self.processor.model, self.processor.robot
+                leave = model.exit_points if self._leave_points is None else self._leave_points(pose)
+                anchors = pose[:3] + model.cable_geometry(pose)[1]
+                msg = rviz.cable_markers(leave, anchors, tensions, robot.tension_min,
+                                         robot.tension_max, pose, self._box[0], self._box[1],
+                                         stamp, robot.base_frame)
+            except Exception as exc:  # visualization must never stop the node
+                if not self._viz_failed:
+                    self._viz_failed = True
+                    self.get_logger().error(f'cable_markers: {type(exc).__name__}: {exc}')
+                return
+            self.markers_pub.publish(msg)
+
+        def _publish_tf(self) -> None:
+            from cdpr_msgs_py import rviz
+            latest = self._latest_pose()
+            if latest is None:
+                return
+            pose, _, stamp = latest
+            stamp_ns = cv.stamp_to_ns(stamp)
+            if stamp_ns == self._tf_stamp_ns:   # tf2 warns about repeated stamps
+                return
+            self._tf_stamp_ns = stamp_ns
+            transform = self._tf_msg.transforms[0]
+            rviz.pose_to_transform(pose, stamp, transform.header.frame_id,
+                                   transform.child_frame_id, out=transform)
+            self.tf_pub.publish(self._tf_msg)
 
     return FkNode
 
