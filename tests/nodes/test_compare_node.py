@@ -131,3 +131,56 @@ def test_uncreatable_report_dir_falls_back_to_a_temp_dir(tmp_path):
     got = prepare_report_dir(str(blocker / 'reports'), warn=warnings.append)
     assert got.is_dir() and got != blocker / 'reports'
     assert len(warnings) == 1 and str(blocker / 'reports') in warnings[0] and str(got) in warnings[0]
+
+
+def test_no_data_report_has_null_errors_and_a_warning(tmp_path):
+    """Started and stopped with no message at all: errors null (never 0.0), a warning, exit 0."""
+    with ros_environment() as env, ros_client() as (node, spin):
+        proc = start_node('compare_node', ['--ros-args', '-r', '__ns:=/cdpr',
+                                           '-p', f'report_dir:={tmp_path}'], env=env)
+        pubs = Publishers(node)
+        _wait_matched(pubs.all(), spin, proc)
+        rc, out = stop_node(proc, timeout=30)
+    assert rc == 0, out
+    s = json.loads((tmp_path / 'summary.json').read_text())
+    assert s['samples'] == 0
+    for key in ('position_error_mm', 'orientation_error_deg', 'position_error_axes_mm',
+                'tension_error_N', 'cable_length_error_mm'):
+        assert s[key] is None, key
+    warnings = [ln for ln in out.splitlines() if 'warning' in ln and 'no matched samples' in ln]
+    assert len(warnings) == 1, out
+    assert 'Traceback' not in out
+
+
+def test_fewer_than_expected_samples_exit_nonzero_with_a_warning(tmp_path):
+    """expected_samples=5, only 3 pairs (FK answered 3 of 5): report written, exit 2."""
+    with ros_environment() as env, ros_client() as (node, spin):
+        proc = start_node('compare_node', [
+            '--ros-args', '-r', '__ns:=/cdpr', '-p', f'report_dir:={tmp_path}',
+            '-p', 'expected_samples:=5', '-p', 'idle_timeout:=1.0'], env=env)
+        try:
+            pubs = Publishers(node)
+            _wait_matched(pubs.all(with_tensions=False), spin, proc)
+            pose = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+            for k in range(5):
+                pubs.gt_pose.publish(_pose_msg(pose, T0 + k))
+                if k < 3:
+                    pubs.fk_pose.publish(_pose_msg(pose + [1e-3, 0, 0, 0, 0, 0], T0 + k))
+            assert wait_for(lambda: proc.poll() is not None, 20.0, spin=spin), 'idle_timeout'
+        finally:
+            rc, out = stop_node(proc)
+    assert rc == 2, out
+    s = json.loads((tmp_path / 'summary.json').read_text())
+    assert s['samples'] == 3 and s['unmatched_ground_truth'] == 2
+    assert s['position_error_mm']['mean'] == pytest.approx(1.0, abs=1e-6)
+    assert 'only 3 of expected_samples=5' in out
+
+
+def test_sample_count_problem_wording():
+    from cdpr_fk.nodes.compare_node import sample_count_problem
+    counts = {'fk_pose': 0, 'gt_pose': 7}
+    assert 'no matched samples' in sample_count_problem(0, 0, counts)
+    assert 'gt_pose 7' in sample_count_problem(0, 10, counts)
+    assert sample_count_problem(10, 10, counts) is None
+    assert sample_count_problem(3, 0, counts) is None
+    assert 'only 3 of expected_samples=10' in sample_count_problem(3, 10, counts)
