@@ -12,6 +12,12 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <!-- fk_node: ParameterDescriptor; ~/reset; cable_markers; /tf (optional at run time: without
+       it fk_node says so once and publishes no TF, but rosdep installs it) -->
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>cdpr_msgs_py</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
@@ -20,6 +26,7 @@
   <!-- compiles the per-message kernels (model, Newton, UFKNN) -->
   <exec_depend>python3-numba</exec_depend>
   <!-- launch/cdpr_fk.launch.py -->
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
 

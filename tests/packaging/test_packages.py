@@ -32,7 +32,8 @@ def test_package_xml_format3_and_dependencies():
     deps = {e.text for e in root if e.tag.endswith('depend') and e.tag != 'test_depend'}
     assert {'rclpy', 'sensor_msgs', 'geometry_msgs', 'diagnostic_msgs', 'rosgraph_msgs',
             'python3-numpy', 'python3-scipy', 'python3-yaml', 'python3-matplotlib', 'python3-numba',
-            'launch', 'launch_ros'} <= deps
+            'launch', 'launch_ros', 'ament_index_python', 'rcl_interfaces', 'std_srvs',
+            'visualization_msgs', 'tf2_msgs'} <= deps
     assert 'python3-pytest' in {e.text for e in root.findall('test_depend')}
 
 
