@@ -45,6 +45,7 @@ def test_console_scripts():
         'replay_node = cdpr_fk.nodes.replay_node:main',
         'compare_node = cdpr_fk.nodes.compare_node:main',
         'cdpr_sim = cdpr_fk.nodes.sim_recording:main',
+        'cdpr_fk_warmup = cdpr_fk.warmup:main',
     ])
     assert ast.literal_eval(kw['packages']) == ['cdpr_fk', 'cdpr_fk.nodes']
 

@@ -534,6 +534,7 @@ def _make_node_class():
                 stale_wrench_timeout=float(p['stale_wrench_timeout']), log=self._log)
             # compile or load the numba kernels now, not on the first message
             from cdpr_fk.solvers import warm_up
+            self._announce_kernel_compile()
             warm_up_s = warm_up(self.processor.model)
             try:
                 in_qos = qos.sensor_input(p['input_reliability'])
@@ -609,6 +610,19 @@ def _make_node_class():
             msg.header.stamp = self.get_clock().now().to_msg()
             msg.status = [self.processor.diagnostic_status()]
             self.diag_pub.publish(msg)
+
+        def _announce_kernel_compile(self) -> None:
+            # say it before the silence: compiling takes ~20 s, loading the cache < 1 s
+            from cdpr_fk.warmup import kernel_cache_missing
+            missing = kernel_cache_missing()
+            if missing:
+                self.get_logger().warning(
+                    f"compiling numba kernels ({', '.join(missing)} not cached: first start after "
+                    'an install, ~20 s; not ready until then). Run cdpr_fk_warmup once after '
+                    'colcon build / pip install so that no start waits for the compiler')
+            elif missing is None:
+                self.get_logger().info('loading numba kernels (cache in NUMBA_CACHE_DIR; '
+                                       '~20 s if they are compiled now)')
 
         # ------------------------------------------------- ~/reset and initialpose
         def _setup_seed_requests(self) -> None:
