@@ -48,9 +48,28 @@ def test_install_layout(install):
     assert (share / 'cdpr_fk' / 'package.xml').is_file()
     assert (share / 'cdpr_fk' / 'launch' / 'cdpr_fk.launch.py').is_file()
     assert (share / 'cdpr_fk' / 'config' / 'fk_node.yaml').is_file()
+    assert (share / 'cdpr_fk' / 'config' / 'cdpr_fk.rviz').is_file()
+    assert (share / 'cdpr_fk' / 'config' / 'cdpr_fk.foxglove.json').is_file()
+    assert (lib / 'cdpr_fk_warmup').is_file()
     assert (install / 'cdpr_msgs_py' / 'share' / 'ament_index' / 'resource_index' / 'packages'
             / 'cdpr_msgs_py').is_file()
     assert list(install.glob('cdpr_fk/lib/python3*/site-packages/cdpr_fk/robots/craft_like_4c.yaml'))
+
+
+def test_build_compiled_the_kernels_into_the_install_space(install):
+    """setup.py's install step ran cdpr_fk_warmup: the first fk_node loads, not compiles."""
+    (pkg,) = install.glob('cdpr_fk/lib/python3*/site-packages/cdpr_fk')
+    site = [str(p) for p in install.glob('*/lib/python3*/site-packages')]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(site))
+    env.pop('NUMBA_CACHE_DIR', None)
+    code = ('import cdpr_fk.warmup as w, sys; m = w.kernel_modules(); '
+            'print(w.__file__, [p.name for p in m], w.kernel_cache_missing())')
+    out = subprocess.run([sys.executable, '-c', code], env=env, cwd=install, text=True,
+                         capture_output=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert str(pkg) in out.stdout, 'the installed copy was checked'
+    assert "'solvers.py'" in out.stdout and out.stdout.rstrip().endswith('[]'), out.stdout
+    assert list((pkg / '__pycache__').glob('solvers.*.nbi'))
 
 
 @pytest.mark.ros
@@ -67,10 +86,11 @@ def test_installed_fk_node_starts_and_exits_zero(install):
         with ros_client() as (node, spin):
             diags = []
             node.create_subscription(DiagnosticArray, '/diagnostics', diags.append, qos.DIAGNOSTICS)
-            # a fresh install compiles the numba kernels on its first start (~20 s
-            # alone, more while other tests run): generous, not a performance check
+            # colcon build compiled the numba kernels (test above); generous all the
+            # same (a loaded machine), not a performance check
             assert wait_for(lambda: diags or proc.poll() is not None, 120, spin)
         rc, out = stop_node(proc)
     assert rc == 0, out
     assert 'cdpr_fk ready' in out and 'Traceback' not in out
     assert str(install) in out, 'the packaged robot should come from the install space'
+    assert 'compiling numba kernels' not in out, 'colcon build compiled them already'
