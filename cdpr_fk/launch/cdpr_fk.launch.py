@@ -15,7 +15,10 @@ No replay into an fk_node that is not ready: replay_node is started only
 when fk_node logs its ready line (``cdpr_fk ready``: kernels loaded and
 every subscription made). On the first start after an install without
 ``cdpr_fk_warmup`` that takes ~20 s while the numba kernels compile (fk_node
-says so in its log). If fk_node exits, the launch shuts down.
+says so in its log). If fk_node exits, or compare_node has written its report
+(SIGINT, ``expected_samples`` reached, or its ``idle_timeout``), the launch
+shuts down; compare_node's exit code (2: fewer than ``expected_samples``
+matched) is in the launch log.
 """
 import os
 
@@ -88,6 +91,14 @@ def generate_launch_description():
                     {'bag': bag, 'wait_for_subscribers': wait_for_subscribers}],
         condition=IfCondition(have_bag),
     )
+    compare_node = Node(
+        package='cdpr_fk', executable='compare_node', name='cdpr_compare',
+        namespace=namespace, output='screen',
+        parameters=[os.path.join(config, 'compare_node.yaml'),
+                    {'report_dir': report_dir, 'use_sim_time': sim_time,
+                     'expected_samples': expected_samples}],
+        condition=IfCondition(have_report),
+    )
     start_replay = StartOnReadyLine(READY_TEXT, [replay_node])
 
     return LaunchDescription([
@@ -109,14 +120,7 @@ def generate_launch_description():
                               description='replay_node: wait up to this long for subscribers '
                                           'once fk_node is ready (s)'),
         fk_node,
-        Node(
-            package='cdpr_fk', executable='compare_node', name='cdpr_compare',
-            namespace=namespace, output='screen',
-            parameters=[os.path.join(config, 'compare_node.yaml'),
-                        {'report_dir': report_dir, 'use_sim_time': sim_time,
-                         'expected_samples': expected_samples}],
-            condition=IfCondition(have_report),
-        ),
+        compare_node,
         # replay_node starts on fk_node's ready line, never into a node still compiling
         RegisterEventHandler(
             OnProcessIO(target_action=fk_node, on_stdout=start_replay, on_stderr=start_replay),
@@ -125,4 +129,9 @@ def generate_launch_description():
         RegisterEventHandler(OnProcessExit(
             target_action=fk_node,
             on_exit=[EmitEvent(event=Shutdown(reason='fk_node exited'))])),
+        # the report is written: the run is over (its exit code is in the log)
+        RegisterEventHandler(OnProcessExit(
+            target_action=compare_node,
+            on_exit=[EmitEvent(event=Shutdown(reason='compare_node wrote its report'))]),
+            condition=IfCondition(have_report)),
     ])

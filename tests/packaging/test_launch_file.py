@@ -115,10 +115,12 @@ def test_ready_text_is_what_fk_node_logs():
     assert 'f"cdpr_fk ready: ' in text
 
 
-def test_launch_shuts_down_when_fk_node_exits(launch_description):
+def test_launch_shuts_down_when_fk_node_exits_or_the_report_is_written(launch_description):
     _, ld, c = launch_description
+    nodes = {e.kwargs['executable']: e for e in _entities(ld, c['Node'])}
     exits = [h.args[0] for h in _entities(ld, c['RegisterEventHandler'])
              if isinstance(h.args[0], c['OnProcessExit'])]
-    assert len(exits) == 1
-    (emit,) = exits[0].kwargs['on_exit']
-    assert isinstance(emit.kwargs['event'], c['Shutdown'])
+    assert [e.kwargs['target_action'] for e in exits] == [nodes['fk_node'], nodes['compare_node']]
+    for handler in exits:
+        (emit,) = handler.kwargs['on_exit']
+        assert isinstance(emit.kwargs['event'], c['Shutdown'])
