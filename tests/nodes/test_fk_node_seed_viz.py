@@ -161,8 +161,8 @@ def test_cable_markers_from_a_timer_and_tf_unavailable_logged_once(lengths):
 
 def test_markers_rate_zero_creates_no_publisher_and_bad_rate_is_one_error():
     with ros_environment() as env, ros_client() as (node, spin):
-        proc = start_node('fk_node', NS_ARGS + ['-p', 'markers_rate:=0', '-p', 'publish_tf:=false'],
-                          env=env)
+        proc = start_node('fk_node', NS_ARGS + ['-p', 'markers_rate:=0',
+                                                '-p', 'publish_tf:=false'], env=env)
         try:
             c = Client(node, spin)
             c.wait_matched(proc)

@@ -73,7 +73,8 @@ class _ProcessIO:
 
 def test_arguments_and_nodes(launch_description):
     _, ld, c = launch_description
-    args = {e.args[0]: e.kwargs['default_value'] for e in _entities(ld, c['DeclareLaunchArgument'])}
+    declared = _entities(ld, c['DeclareLaunchArgument'])
+    args = {e.args[0]: e.kwargs['default_value'] for e in declared}
     assert args['namespace'] == '/cdpr' and args['bag'] == '' and args['report_dir'] == ''
     assert float(args['wait_for_subscribers']) >= 30.0
     assert args['expected_samples'] == '0'

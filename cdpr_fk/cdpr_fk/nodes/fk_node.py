@@ -72,8 +72,8 @@ class ConfigError(ValueError):
 VISUALIZATION_PARAMETERS = {
     'markers_rate': (30.0, 'Rate of the cable_markers MarkerArray, from a timer (Hz); 0 = no '
                            'markers. Default 30.0'),
-    'publish_tf': (True, 'Broadcast base_frame -> platform_frame on /tf when tf2_msgs is installed '
-                         '(bool). Default true'),
+    'publish_tf': (True, 'Broadcast base_frame -> platform_frame on /tf when tf2_msgs is '
+                         'installed (bool). Default true'),
     'tf_rate': (30.0, 'Rate of the /tf broadcast of the latest pose, from a timer (Hz); 0 = with '
                       'every published pose. Default 30.0'),
 }
@@ -665,7 +665,8 @@ def _make_node_class():
                 raise ConfigError(f"parameters markers_rate and tf_rate must be numbers (Hz), got "
                                   f"{p['markers_rate']!r} and {p['tf_rate']!r}") from None
             if not isinstance(p['publish_tf'], bool):
-                raise ConfigError(f"parameter publish_tf must be true or false, got {p['publish_tf']!r}")
+                raise ConfigError('parameter publish_tf must be true or false, got '
+                                  f"{p['publish_tf']!r}")
             if not (math.isfinite(markers_rate) and markers_rate >= 0):
                 raise ConfigError(f'parameter markers_rate must be >= 0 Hz, got {markers_rate}')
             if not (math.isfinite(tf_rate) and tf_rate > 0):
@@ -695,7 +696,8 @@ def _make_node_class():
                         "the base frame and need no TF)")
                 else:
                     # tf2_ros.TransformBroadcaster's QoS: reliable, volatile, depth 100
-                    self.tf_pub = self.create_publisher(TFMessage, topics.TF, QoSProfile(depth=100))
+                    self.tf_pub = self.create_publisher(TFMessage, topics.TF,
+                                                        QoSProfile(depth=100))
                     self._tf_msg = TFMessage(transforms=[rviz.pose_to_transform(
                         np.zeros(6), self.processor.pose_msg.header.stamp, robot.base_frame,
                         robot.platform_frame)])
@@ -716,7 +718,8 @@ def _make_node_class():
             pose, tensions, stamp = latest
             try:
                 model, robot = self.processor.model, self.processor.robot
-                leave = model.exit_points if self._leave_points is None else self._leave_points(pose)
+                leave = (model.exit_points if self._leave_points is None
+                         else self._leave_points(pose))
                 anchors = pose[:3] + model.cable_geometry(pose)[1]
                 msg = rviz.cable_markers(leave, anchors, tensions, robot.tension_min,
                                          robot.tension_max, pose, self._box[0], self._box[1],
