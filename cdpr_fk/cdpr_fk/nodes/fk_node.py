@@ -74,8 +74,8 @@ VISUALIZATION_PARAMETERS = {
                            'markers. Default 30.0'),
     'publish_tf': (True, 'Broadcast base_frame -> platform_frame on /tf when tf2_msgs is '
                          'installed (bool). Default true'),
-    'tf_rate': (30.0, 'Rate of the /tf broadcast of the latest pose, from a timer (Hz); 0 = with '
-                      'every published pose. Default 30.0'),
+    'tf_rate': (30.0, 'Rate of the /tf broadcast of the latest pose, from a timer (Hz, > 0); each '
+                      'pose is sent once. Default 30.0'),
 }
 
 #: Rejection reason of an initialpose message that is not a finite pose in the base frame.
