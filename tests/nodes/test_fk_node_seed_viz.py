@@ -87,7 +87,9 @@ def test_reset_and_initialpose_choose_the_equilibrium_branch(lengths, executor):
             c.wait_status('pending seed', 'initialpose')
             for _ in range(2):
                 z, twisted = solve()
-                assert twisted, f'z = {z}; the node said: ' + stop_node(proc)[1]
+                assert twisted, (f'z = {z}; nodes in this domain: '
+                                 f'{node.get_node_names_and_namespaces()}; the node said: '
+                                 + stop_node(proc)[1])
                 assert z == pytest.approx(TWISTED_Z, abs=1e-3)
             c.wait_status('initial poses used', '1')
             assert c.latest_status()['cold starts'] == '1', 'solved from initialpose, not cold'
