@@ -32,7 +32,8 @@ def test_package_xml_format3_and_dependencies():
     deps = {e.text for e in root if e.tag.endswith('depend') and e.tag != 'test_depend'}
     assert {'rclpy', 'sensor_msgs', 'geometry_msgs', 'diagnostic_msgs', 'rosgraph_msgs',
             'python3-numpy', 'python3-scipy', 'python3-yaml', 'python3-matplotlib', 'python3-numba',
-            'launch', 'launch_ros'} <= deps
+            'launch', 'launch_ros', 'ament_index_python', 'rcl_interfaces', 'std_srvs',
+            'visualization_msgs', 'tf2_msgs'} <= deps
     assert 'python3-pytest' in {e.text for e in root.findall('test_depend')}
 
 
@@ -45,6 +46,7 @@ def test_console_scripts():
         'compare_node = cdpr_fk.nodes.compare_node:main',
         'cdpr_sim = cdpr_fk.nodes.sim_recording:main',
         'cdpr_calibrate = cdpr_fk.tools.calibrate:main',
+        'cdpr_fk_warmup = cdpr_fk.warmup:main',
     ])
     assert ast.literal_eval(kw['packages']) == ['cdpr_fk', 'cdpr_fk.nodes', 'cdpr_fk.tools']
 
@@ -75,9 +77,9 @@ def _params(name):
 
 def test_fk_node_yaml_matches_declared_parameters_and_defaults():
     flat = _params('fk_node.yaml')
-    declared = set(fk_node.PARAMETERS) | {'initial_pose'}
+    declared = set(fk_node.PARAMETERS) | set(fk_node.VISUALIZATION_PARAMETERS) | {'initial_pose'}
     assert set(flat) == declared
-    for name, (default, _) in fk_node.PARAMETERS.items():
+    for name, (default, _) in {**fk_node.PARAMETERS, **fk_node.VISUALIZATION_PARAMETERS}.items():
         assert flat[name] == default, name
     assert flat['initial_pose'] == []
     text = (PKG / 'config' / 'fk_node.yaml').read_text()
