@@ -363,7 +363,7 @@ def test_topic_with_two_types_is_refused(tmp_path):
 def test_bundled_recordings_are_read(tmp_path):
     recordings = Path(__file__).resolve().parents[2] / 'recordings'
     files = sorted(recordings.glob('*.mcap'))
-    assert len(files) == 3
+    assert len(files) >= 5   # the spiral pair, hardware-like, calibration pair
     for f in files:
         side = yaml.safe_load(f.with_suffix('.yaml').read_text())
         with bags.open_bag(f) as bag:
