@@ -39,7 +39,7 @@ import numpy as np
 from numba import njit
 
 from .kinetostatics import KinetostaticModel, evaluate_kernel, solve_small
-from .solvers import DEFAULT_ACCEPT_LOSS, FKResult, Solver, initial_tensions, make_result
+from .solver_base import DEFAULT_ACCEPT_LOSS, FKResult, Solver, initial_tensions, make_result
 
 #: Table 1 of the paper.
 PAPER_SETTINGS = {"hidden_nodes": 160, "optimizer": "sgd", "learning_rate": 1e-4,

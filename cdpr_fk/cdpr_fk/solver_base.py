@@ -1,0 +1,300 @@
+"""The shared base of every forward solver: result type, interface, input checks.
+
+:class:`FKResult`, :class:`Solver`, :func:`make_result`, :func:`invalid_input`,
+:func:`initial_tensions`, the acceptance constants and the small compiled
+helpers they use. Below both :mod:`cdpr_fk.solvers` (newton, lsq, cold
+start) and :mod:`cdpr_fk.ufknn`; it imports only :mod:`cdpr_fk.kinetostatics`,
+so the solver modules import downward and never each other in a cycle.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from .kinetostatics import KinetostaticModel
+
+#: Loss at or below which a solve counts as converged. Loss 1e-12 bounds the
+#: length residuals by r * 1e-6 = 0.4 um and the wrench residuals by
+#: 1e-6 m_E g / sqrt(mu) = 1e-5 N (CRAFT-like robot): two to three orders of
+#: magnitude below the 0.01 mm / 0.01 N accuracy targets.
+DEFAULT_ACCEPT_LOSS = 1e-12
+
+#: Largest cable strain t / (E_0 A_0) of an acceptable solution. Steel and
+#: polymer cables leave their linear elastic range well below 5 %.
+MAX_STRAIN = 0.05
+
+
+@dataclass(eq=False)
+class FKResult:
+    """Outcome of one forward geometrico-static solve (any solver).
+
+    Attributes
+    ----------
+    pose : array, shape (6,)
+        [x, y, z, phi, theta, psi] of P in the base frame, m and rad.
+    tensions : array, shape (m,)
+        Cable tensions, N.
+    iterations : int
+        Solver iterations (function evaluations for ``lsq``).
+    loss : float
+        Final loss, eq. (10).
+    converged : bool
+        loss at most the solver's threshold.
+    residuals : array, shape (m+6,)
+        The model's dimensionless residuals at the solution.
+    min_hessian_eigenvalue : float
+        Smallest eigenvalue of the energy Hessian (> 0: stable); nan if not computed.
+
+    Derived (properties): ``elongated_lengths`` (m,) m; ``length_residuals``
+    (m,) m = l_hat - xi(s, t); ``wrench_residuals`` (6,) N and N m = w_e - W t;
+    ``slack``, ``below_min``, ``above_max`` (m,) bool; ``max_strain``;
+    ``taut``, ``finite``, ``plausible``, ``status``. ``acceptable`` (converged,
+    finite, taut and plausible: the only results a node publishes) is computed
+    at construction.
+    """
+
+    pose: np.ndarray
+    tensions: np.ndarray
+    iterations: int
+    loss: float
+    converged: bool
+    residuals: np.ndarray
+    undeformed_lengths: np.ndarray = field(repr=False)
+    model: KinetostaticModel = field(repr=False)
+    solve_time: float = 0.0
+    solver: str = ""
+    message: str = ""
+    min_hessian_eigenvalue: float = float("nan")
+    acceptable: bool = field(init=False)
+
+    def __post_init__(self):
+        # Computed once, in compiled code: this is checked for every message at 1 kHz.
+        self.acceptable = bool(self.converged) and _finite_taut_plausible(
+            self.pose, self.tensions, self.model.axial_stiffness, MAX_STRAIN)
+
+    @property
+    def length_residuals(self) -> np.ndarray:
+        return self.residuals[:self.model.num_cables] * self.model.r
+
+    @property
+    def wrench_residuals(self) -> np.ndarray:
+        return self.model.split_residuals(self.residuals)[1]
+
+    @property
+    def elongated_lengths(self) -> np.ndarray:
+        """l_i(s) (eq. 7), from xi = l_hat - length residual and eq. 3 (no second IK)."""
+        with np.errstate(all="ignore"):
+            return ((self.undeformed_lengths - self.length_residuals)
+                    * (1.0 + self.tensions / self.model.axial_stiffness))
+
+    @property
+    def slack(self) -> np.ndarray:
+        return self.tensions < 0.0
+
+    @property
+    def below_min(self) -> np.ndarray:
+        return self.tensions < self.model.robot.tension_min
+
+    @property
+    def above_max(self) -> np.ndarray:
+        return self.tensions > self.model.robot.tension_max
+
+    @property
+    def max_strain(self) -> float:
+        with np.errstate(all="ignore"):
+            strain = float(np.max(self.tensions / self.model.axial_stiffness, initial=0.0))
+        return strain if np.isfinite(strain) else float("inf")
+
+    @property
+    def taut(self) -> bool:
+        """No cable is slack (every tension >= 0)."""
+        return bool(self.tensions.min(initial=0.0) >= 0.0) and not np.isnan(self.tensions).any()
+
+    @property
+    def finite(self) -> bool:
+        return bool(np.isfinite(self.pose).all() and np.isfinite(self.tensions).all())
+
+    @property
+    def plausible(self) -> bool:
+        """Cable strains t / (E_0 A_0) at most :data:`MAX_STRAIN`.
+
+        A converged solution may need cables stretched far beyond any real
+        cable's elastic range (e.g. lengths far too short for the frame); the
+        massless linear-elastic model means nothing there.
+        """
+        return self.max_strain <= MAX_STRAIN
+
+    @property
+    def status(self) -> str:
+        """One word for diagnostics: ok, invalid_input, non_finite, not_converged, slack or overstretched."""
+        if self.message.startswith("invalid input"):
+            return "invalid_input"
+        if not self.finite:
+            return "non_finite"
+        if not self.converged:
+            return "not_converged"
+        if not self.taut:
+            return "slack"
+        if not self.plausible:
+            return "overstretched"
+        return "ok"
+
+
+@njit(cache=True)
+def _finite_taut_plausible(pose, tensions, axial_stiffness, max_strain):
+    """Every pose and tension finite, every tension >= 0, every strain <= max_strain.
+
+    (A NaN fails every comparison, so it is caught by the tension tests.)
+    """
+    if tensions.size == 0:
+        return False
+    for k in range(pose.size):
+        if not math.isfinite(pose[k]):
+            return False
+    for i in range(tensions.size):
+        if not (tensions[i] >= 0.0 and tensions[i] <= max_strain * axial_stiffness[i]):
+            return False
+    return True
+
+
+def make_result(model: KinetostaticModel, pose, tensions, undeformed_lengths, wrench,
+                iterations: int, started: float, solver: str, accept_loss: float,
+                message: str = "", residuals: np.ndarray | None = None,
+                loss: float | None = None) -> FKResult:
+    """Assemble an :class:`FKResult` from a solution (residuals and loss computed if not given)."""
+    pose = np.asarray(pose, dtype=float)
+    tensions = np.asarray(tensions, dtype=float)
+    if residuals is None:
+        with np.errstate(all="ignore"):
+            residuals = model.residuals(pose, tensions, undeformed_lengths, wrench)
+    if loss is None:
+        loss = float(residuals @ residuals)
+    if loss != loss:      # NaN
+        loss = float("inf")
+    converged = loss <= accept_loss
+    if not message:
+        message = "converged" if converged else "loss above threshold"
+    return FKResult(pose=pose, tensions=tensions, iterations=int(iterations), loss=loss,
+                    converged=converged, residuals=residuals,
+                    undeformed_lengths=undeformed_lengths, model=model,
+                    solve_time=time.perf_counter() - started, solver=solver, message=message)
+
+
+def initial_tensions(model: KinetostaticModel, pose, wrench=None) -> np.ndarray:
+    """A tension guess at a pose: least-squares solution of W t = w_e, clipped to
+    the tension range (the equilibrium tensions when the pose is right)."""
+    W = model.wrench_matrix(pose)
+    w = model.gravity_wrench(pose) if wrench is None else np.asarray(wrench, float)
+    t = np.linalg.lstsq(W, model.normalized_wrench(w), rcond=None)[0]
+    return np.clip(t, model.robot.tension_min, model.robot.tension_max)
+
+
+@njit(cache=True)
+def _positive_and_finite(values):
+    for v in values:
+        if not (v > 0.0 and v < math.inf):     # NaN fails both
+            return False
+    return True
+
+
+@njit(cache=True)
+def _finite(values):
+    for v in values:
+        if not math.isfinite(v):
+            return False
+    return True
+
+
+def invalid_input(model: KinetostaticModel, undeformed_lengths: np.ndarray, wrench) -> str:
+    """Why an input cannot be solved ('' if it can): shape, NaN/inf, length <= 0."""
+    m = model.num_cables
+    if (undeformed_lengths.shape == (m,) and undeformed_lengths.dtype == np.float64
+            and _positive_and_finite(undeformed_lengths)
+            and (wrench is None or np.shape(wrench) == (6,)
+                 and _finite(np.ascontiguousarray(wrench, dtype=float)))):
+        return ""        # the common case, checked in compiled code
+    names = model.robot.cable_names
+    if undeformed_lengths.shape != (m,):
+        return f"expected {m} undeformed lengths, got shape {undeformed_lengths.shape}"
+    for i in np.flatnonzero(~np.isfinite(undeformed_lengths)):
+        return f"undeformed length of {names[i]} is {undeformed_lengths[i]}"
+    for i in np.flatnonzero(undeformed_lengths <= 0.0):
+        return f"undeformed length of {names[i]} is {undeformed_lengths[i]:.6g} m (must be > 0)"
+    if wrench is not None:
+        w = np.asarray(wrench, dtype=float)
+        if w.shape != (6,):
+            return f"expected a wrench of 6 values, got shape {w.shape}"
+        if not np.isfinite(w).all():
+            return f"wrench is not finite: {w.tolist()}"
+    return ""
+
+
+class Solver:
+    """Common interface of the warm-started solvers (see docs/core_api.md)."""
+
+    name = "solver"
+
+    def __init__(self, model: KinetostaticModel, accept_loss: float = DEFAULT_ACCEPT_LOSS):
+        self.model = model
+        self.accept_loss = float(accept_loss)
+        self._pose: np.ndarray | None = None
+        self._tensions: np.ndarray | None = None
+
+    @property
+    def initialized(self) -> bool:
+        return self._pose is not None
+
+    def get_state(self):
+        """Opaque snapshot of everything the next solve depends on."""
+        return (None if self._pose is None else self._pose.copy(),
+                None if self._tensions is None else self._tensions.copy())
+
+    def set_state(self, state) -> None:
+        pose, tensions = state
+        self._pose = None if pose is None else pose.copy()
+        self._tensions = None if tensions is None else tensions.copy()
+
+    def _remember(self, result: FKResult) -> None:
+        if result.acceptable:
+            self._pose = result.pose.copy()
+            self._tensions = result.tensions.copy()
+
+    def initialize(self, pose, tensions, undeformed_lengths, wrench=None) -> FKResult:
+        """Solve the first message from a known pose (and tensions, if known)."""
+        pose = np.asarray(pose, dtype=float)
+        if tensions is None:
+            tensions = initial_tensions(self.model, pose, wrench)
+        self._pose = pose.copy()
+        self._tensions = np.asarray(tensions, dtype=float).copy()
+        result = self.solve(undeformed_lengths, wrench)
+        if not result.acceptable:
+            self._pose = self._tensions = None
+        return result
+
+    def solve(self, undeformed_lengths, wrench=None) -> FKResult:
+        """Solve one message, warm-started from the last accepted solution.
+
+        Non-finite or non-positive lengths and non-finite wrenches are not
+        solved: the result says ``invalid input`` and the state is unchanged.
+        """
+        if not self.initialized:
+            raise RuntimeError("solver not initialized: call initialize() or use cold_start()")
+        started = time.perf_counter()
+        # contiguous float64: the one array type the compiled kernels are built for
+        la = np.ascontiguousarray(undeformed_lengths, dtype=float)
+        problem = invalid_input(self.model, la, wrench)
+        if problem:
+            m = self.model.num_cables
+            return FKResult(pose=np.full(6, np.nan), tensions=np.full(m, np.nan), iterations=0,
+                            loss=float("inf"), converged=False, residuals=np.full(m + 6, np.nan),
+                            undeformed_lengths=np.full(m, np.nan), model=self.model,
+                            solve_time=time.perf_counter() - started, solver=self.name,
+                            message=f"invalid input: {problem}")
+        return self._solve(la, wrench, started)
+
+    def _solve(self, undeformed_lengths, wrench, started) -> FKResult:  # pragma: no cover
+        raise NotImplementedError
