@@ -236,8 +236,15 @@ def solve_small(A, b, x):
     Hand-written rather than np.linalg.solve: for 10x10 systems the LAPACK
     call costs more than the arithmetic, and it makes compilation much slower.
     """
+    return solve_small_work(A, b, x, np.empty_like(A))
+
+
+@njit(cache=True)
+def solve_small_work(A, b, x, M):
+    """:func:`solve_small` with a caller's (n, n) work matrix ``M`` (overwritten):
+    no allocation, for the solvers' per-message kernels. ``A`` is left unchanged."""
     n = b.size
-    M = A.copy()
+    M[:, :] = A
     x[:] = b
     for col in range(n):
         pivot = col

@@ -27,6 +27,23 @@ DEFAULT_ACCEPT_LOSS = 1e-12
 #: polymer cables leave their linear elastic range well below 5 %.
 MAX_STRAIN = 0.05
 
+#: Outcome codes of the fused entries (:meth:`Solver.solve_into`), index = code;
+#: the names are those of :attr:`FKResult.status`, in its order of precedence.
+STATUS_NAMES = ('ok', 'invalid_input', 'non_finite', 'not_converged', 'slack', 'overstretched')
+STATUS_OK = 0
+STATUS_INVALID_INPUT = 1
+
+
+def output_size(num_cables: int) -> int:
+    """
+    Length of a solver's output buffer (:attr:`Solver.out`) for m cables.
+
+    Layout, n = m + 6: y = [pose (6), tensions (m)] at [0, n), the residuals
+    at [n, 2n), the elongated lengths (m, m) at [2n, 2n + m), then the loss,
+    the iterations, the status code and the accepted steps (UFKNN) or 0.
+    """
+    return 3 * num_cables + 16
+
 
 @dataclass(eq=False)
 class FKResult:
@@ -75,6 +92,34 @@ class FKResult:
         # Computed once, in compiled code: this is checked for every message at 1 kHz.
         self.acceptable = bool(self.converged) and _finite_taut_plausible(
             self.pose, self.tensions, self.model.axial_stiffness, MAX_STRAIN)
+
+    @classmethod
+    def from_output(cls, model: KinetostaticModel, out: np.ndarray, undeformed_lengths,
+                    solver: str, accept_loss: float, solve_time: float,
+                    message: str = '') -> 'FKResult':
+        """
+        Build a result from a fused entry's output buffer (see :func:`output_size`).
+
+        One copy of the buffer (pose, tensions and residuals are views of it);
+        ``acceptable`` is the status code the compiled entry computed, the same
+        test as :meth:`__post_init__` (a test checks that they agree).
+        """
+        m = model.num_cables
+        n = m + 6
+        c = out.copy()
+        tail = 2 * n + m
+        loss = float(c[tail])
+        status = int(c[tail + 2])
+        converged = status != STATUS_INVALID_INPUT and loss <= accept_loss
+        if not message:
+            message = 'converged' if converged else 'loss above threshold'
+        result = object.__new__(cls)
+        result.__dict__.update(
+            pose=c[:6], tensions=c[6:n], iterations=int(c[tail + 1]), loss=loss,
+            converged=converged, residuals=c[n:2 * n], undeformed_lengths=undeformed_lengths,
+            model=model, solve_time=solve_time, solver=solver, message=message,
+            min_hessian_eigenvalue=float('nan'), acceptable=status == STATUS_OK)
+        return result
 
     @property
     def length_residuals(self) -> np.ndarray:
@@ -209,6 +254,106 @@ def _finite(values):
     return True
 
 
+@njit(cache=True)
+def message_input_ok(lengths_hat, wrench, has_wrench, num_cables):
+    """
+    Check one message in compiled code: as :func:`invalid_input` returning ''.
+
+    m lengths, each finite and > 0; if ``has_wrench``, 6 finite wrench values.
+    """
+    if lengths_hat.size != num_cables or not _positive_and_finite(lengths_hat):
+        return False
+    return not has_wrench or (wrench.size == 6 and _finite(wrench))
+
+
+@njit(cache=True)
+def finish_output(out, lengths_hat, axial_stiffness, r, loss, iterations, steps, accept_loss,
+                  max_strain):
+    """
+    Write the loss, iterations, status code and elongated lengths into ``out``.
+
+    ``out`` (:func:`output_size`) holds y and the residuals already. The status
+    code follows :attr:`FKResult.status` (non-finite, then not converged,
+    slack, overstretched); 0 is exactly :attr:`FKResult.acceptable`. Elongated
+    lengths (m) are l_i = (l_hat - r res_i) (1 + t_i / (E_0 A_0)_i), eq. 3.
+    Returns the status code.
+    """
+    m = lengths_hat.size
+    n = m + 6
+    tail = 2 * n + m
+    if loss != loss:
+        loss = math.inf
+    finite = True
+    for k in range(n):
+        if not math.isfinite(out[k]):
+            finite = False
+    status = 0
+    if not finite:
+        status = 2
+    elif not loss <= accept_loss:
+        status = 3
+    else:
+        for i in range(m):
+            if not out[6 + i] >= 0.0:
+                status = 4
+                break
+        if status == 0:
+            for i in range(m):
+                if not out[6 + i] <= max_strain * axial_stiffness[i]:
+                    status = 5
+                    break
+    for i in range(m):
+        out[2 * n + i] = ((lengths_hat[i] - out[n + i] * r)
+                          * (1.0 + out[6 + i] / axial_stiffness[i]))
+    out[tail] = loss
+    out[tail + 1] = iterations
+    out[tail + 2] = status
+    out[tail + 3] = steps
+    return status
+
+
+class PackedArrays:
+    """
+    Named float64 segments of one array: one compiled-call argument instead of many.
+
+    Each argument of a numba call costs ~0.1 us to unbox, as much as a model
+    evaluation for ten of them, so a fused entry takes its settings,
+    constants, state, scratch memory and output as segments of one array.
+    Segment k is described by the header ``blob[3k:3k+3]`` = (start, size,
+    rows); compiled code reads it with :func:`segment` / :func:`segment2d`.
+    """
+
+    def __init__(self, shapes):
+        header = 3 * len(shapes)
+        starts, start = [], header
+        for shape in shapes:
+            starts.append(start)
+            start += int(np.prod(shape))
+        self.blob = np.zeros(start)
+        self.views = []
+        for k, shape in enumerate(shapes):
+            size = int(np.prod(shape))
+            rows = shape[0] if len(shape) == 2 else 1
+            self.blob[3 * k:3 * k + 3] = (starts[k], size, rows)
+            self.views.append(self.blob[starts[k]:starts[k] + size].reshape(shape))
+
+
+@njit(cache=True, inline='always')
+def segment(blob, k):
+    """Segment k of a :class:`PackedArrays` blob, 1-D view."""
+    start = int(blob[3 * k])
+    return blob[start:start + int(blob[3 * k + 1])]
+
+
+@njit(cache=True, inline='always')
+def segment2d(blob, k):
+    """Segment k of a :class:`PackedArrays` blob, (rows, size / rows) view."""
+    start = int(blob[3 * k])
+    size = int(blob[3 * k + 1])
+    rows = int(blob[3 * k + 2])
+    return blob[start:start + size].reshape((rows, size // rows))
+
+
 def invalid_input(model: KinetostaticModel, undeformed_lengths: np.ndarray, wrench) -> str:
     """Why an input cannot be solved ('' if it can): shape, NaN/inf, length <= 0."""
     m = model.num_cables
@@ -243,6 +388,17 @@ class Solver:
         self.accept_loss = float(accept_loss)
         self._pose: np.ndarray | None = None
         self._tensions: np.ndarray | None = None
+        #: Output buffer of :meth:`solve_into` (layout: :func:`output_size`), rewritten by
+        #: every solve; ``out_pose``, ``out_tensions`` and ``out_elongated`` are views of it.
+        self._use_output(np.full(output_size(model.num_cables), np.nan))
+
+    def _use_output(self, out: np.ndarray) -> None:
+        m = self.model.num_cables
+        out[:] = np.nan
+        self.out = out
+        self.out_pose = out[:6]
+        self.out_tensions = out[6:6 + m]
+        self.out_elongated = out[2 * m + 12:3 * m + 12]
 
     @property
     def initialized(self) -> bool:
@@ -298,3 +454,101 @@ class Solver:
 
     def _solve(self, undeformed_lengths, wrench, started) -> FKResult:  # pragma: no cover
         raise NotImplementedError
+
+    def solve_into(self, undeformed_lengths, wrench=None) -> int:
+        """
+        Solve one message into :attr:`out`; return its status code (0: acceptable).
+
+        The per-message entry of the nodes: results in preallocated buffers,
+        no :class:`FKResult`. Codes index :data:`STATUS_NAMES`; the warm start
+        is updated exactly as by :meth:`solve`. :meth:`result_from_output`
+        builds the :class:`FKResult` of the last call when one is wanted.
+        This generic version calls :meth:`solve`; the compiled solvers
+        (:class:`FusedSolver`) do it in one compiled call.
+        """
+        result = self.solve(undeformed_lengths, wrench)
+        self._last_result = result
+        m = self.model.num_cables
+        n = m + 6
+        out = self.out
+        out[:6] = result.pose
+        out[6:n] = result.tensions
+        out[n:2 * n] = result.residuals
+        with np.errstate(all='ignore'):
+            out[2 * n:2 * n + m] = result.elongated_lengths
+        out[2 * n + m] = result.loss
+        out[2 * n + m + 1] = result.iterations
+        code = STATUS_NAMES.index(result.status) if not result.acceptable else STATUS_OK
+        out[2 * n + m + 2] = code
+        out[2 * n + m + 3] = 0.0
+        return code
+
+    def result_from_output(self, undeformed_lengths, wrench=None,
+                           solve_time: float = 0.0) -> FKResult:
+        """
+        The :class:`FKResult` of the last :meth:`solve_into` (its inputs passed again).
+
+        Off the per-message path: the nodes call it only for a failed solve or
+        for diagnostics.
+        """
+        return self._last_result
+
+
+class FusedSolver(Solver):
+    """
+    A solver whose whole per-message work is one compiled call.
+
+    Subclasses implement ``_entry(lengths, wrench, has_wrench)``: check the
+    input, solve, update the warm start, write :attr:`out` and return the
+    status code (:func:`finish_output`), all in compiled code.
+    """
+
+    def __init__(self, model: KinetostaticModel, accept_loss: float = DEFAULT_ACCEPT_LOSS):
+        super().__init__(model, accept_loss)
+        self._no_wrench = np.zeros(6)
+
+    def _entry(self, lengths, wrench, has_wrench) -> int:  # pragma: no cover
+        raise NotImplementedError
+
+    def _invalid(self) -> int:
+        """Mark :attr:`out` as an invalid input found in Python (shape, not values)."""
+        m = self.model.num_cables
+        tail = 2 * (m + 6) + m
+        self.out[:] = np.nan
+        self.out[tail:tail + 4] = (np.inf, 0.0, STATUS_INVALID_INPUT, 0.0)
+        return STATUS_INVALID_INPUT
+
+    def _fused(self, lengths, wrench) -> int:
+        if wrench is None:
+            if lengths.ndim != 1:
+                return self._invalid()
+            return self._entry(lengths, self._no_wrench, False)
+        w = np.ascontiguousarray(wrench, dtype=float)
+        if lengths.ndim != 1 or w.ndim != 1:
+            return self._invalid()
+        return self._entry(lengths, w, True)
+
+    def solve_into(self, undeformed_lengths, wrench=None) -> int:
+        if not self.initialized:
+            raise RuntimeError('solver not initialized: call initialize() or use cold_start()')
+        return self._fused(np.ascontiguousarray(undeformed_lengths, dtype=float), wrench)
+
+    def solve(self, undeformed_lengths, wrench=None) -> FKResult:
+        if not self.initialized:
+            raise RuntimeError('solver not initialized: call initialize() or use cold_start()')
+        started = time.perf_counter()
+        la = np.ascontiguousarray(undeformed_lengths, dtype=float)
+        self._fused(la, wrench)
+        return self.result_from_output(la, wrench, time.perf_counter() - started)
+
+    def result_from_output(self, undeformed_lengths, wrench=None,
+                           solve_time: float = 0.0) -> FKResult:
+        m = self.model.num_cables
+        if self.out[2 * (m + 6) + m + 2] == STATUS_INVALID_INPUT:
+            la = np.ascontiguousarray(undeformed_lengths, dtype=float)
+            problem = invalid_input(self.model, la, wrench)
+            return FKResult.from_output(self.model, self.out, np.full(m, np.nan), self.name,
+                                        self.accept_loss, solve_time,
+                                        message=f'invalid input: {problem}')
+        return FKResult.from_output(self.model, self.out, undeformed_lengths, self.name,
+                                    self.accept_loss, solve_time)

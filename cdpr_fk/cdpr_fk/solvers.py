@@ -18,24 +18,48 @@ from scipy.optimize import least_squares
 
 from numba import njit
 
-from .kinetostatics import KinetostaticModel, evaluate_kernel, solve_small
+from .kinetostatics import KinetostaticModel, evaluate_kernel, solve_small_work
 # The shared base, re-exported: every public name stays importable from here.
 from .solver_base import (  # noqa: F401
-    DEFAULT_ACCEPT_LOSS, MAX_STRAIN, FKResult, Solver, _finite, _finite_taut_plausible,
-    _positive_and_finite, initial_tensions, invalid_input, make_result)
+    DEFAULT_ACCEPT_LOSS, MAX_STRAIN, STATUS_NAMES, STATUS_OK, FKResult, FusedSolver, Solver,
+    _finite, _finite_taut_plausible, _positive_and_finite, finish_output, initial_tensions,
+    PackedArrays, invalid_input, make_result, message_input_ok, output_size, segment, segment2d)
 from .ufknn import UFKNN
 
 
+def newton_workspace(n: int) -> np.ndarray:
+    """Scratch memory of :func:`_newton_core` for n = m + 6 unknowns."""
+    return np.empty(6 * n * n + 6 * n)
+
+
 @njit(cache=True)
-def _newton_kernel(y, lengths_hat, wrench_n, use_com, params, max_iterations, loss_tolerance,
-                   step_tolerance, damping):
-    n = y.size
-    r = np.empty(n)
-    J = np.empty((n, n))
-    r_new = np.empty(n)
-    J_new = np.empty((n, n))
-    step = np.zeros(n)
-    y_new = y.copy()
+def _newton_core(y0, lengths_hat, wrench_n, use_com, params, max_iterations, loss_tolerance,
+                 step_tolerance, damping, work, out):
+    """
+    Damped Newton / LM (:func:`newton_solve`) from y0, allocation-free.
+
+    ``work``: :func:`newton_workspace`; y (n,) goes to ``out[:n]`` and the
+    residuals to ``out[n:2n]``. Returns the number of iterations.
+    """
+    n = y0.size
+    nn = n * n
+    y = out[:n]
+    r_out = out[n:2 * n]
+    J = work[0:nn].reshape((n, n))
+    J_new = work[nn:2 * nn].reshape((n, n))
+    JTJ = work[2 * nn:3 * nn].reshape((n, n))
+    A = work[3 * nn:4 * nn].reshape((n, n))
+    M = work[4 * nn:5 * nn].reshape((n, n))
+    o = 6 * nn
+    r = work[o:o + n]
+    r_new = work[o + n:o + 2 * n]
+    step = work[o + 2 * n:o + 3 * n]
+    y_new = work[o + 3 * n:o + 4 * n]
+    grad = work[o + 4 * n:o + 5 * n]
+    scaling = work[o + 5 * n:o + 6 * n]
+    y[:] = y0
+    y_new[:] = y0
+    step[:] = 0.0
     loss_new = np.inf
     evaluate_kernel(y[:6], y[6:], lengths_hat, wrench_n, use_com, params, True, r, J)
     loss = r @ r
@@ -45,26 +69,38 @@ def _newton_kernel(y, lengths_hat, wrench_n, use_com, params, max_iterations, lo
         it += 1
         accepted = False
         # the full Newton step J d = -r, unless J is singular
-        ok = solve_small(J, -r, step)
+        for k in range(n):
+            grad[k] = -r[k]
+        ok = solve_small_work(J, grad, step, M)
         if ok and np.all(np.isfinite(step)):
-            y_new = y + step
+            for k in range(n):
+                y_new[k] = y[k] + step[k]
             evaluate_kernel(y_new[:6], y_new[6:], lengths_hat, wrench_n, use_com, params, True,
                             r_new, J_new)
             loss_new = r_new @ r_new
             accepted = loss_new < loss
         if not accepted:
             # Levenberg-Marquardt with Marquardt scaling, adaptive damping
-            JTJ = J.T @ J
-            grad = J.T @ r
-            scaling = np.maximum(np.diag(JTJ).copy(), 1e-12)
+            for k in range(n):
+                acc = 0.0
+                for p in range(n):
+                    acc += J[p, k] * r[p]
+                grad[k] = -acc
+                for l in range(n):
+                    acc = 0.0
+                    for p in range(n):
+                        acc += J[p, k] * J[p, l]
+                    JTJ[k, l] = acc
+                scaling[k] = max(JTJ[k, k], 1e-12)
             for _ in range(30):
-                A = JTJ.copy()
+                A[:, :] = JTJ
                 for k in range(n):
                     A[k, k] += lam * scaling[k]
-                if not solve_small(A, -grad, step):
+                if not solve_small_work(A, grad, step, M):
                     lam *= 10.0
                     continue
-                y_new = y + step
+                for k in range(n):
+                    y_new[k] = y[k] + step[k]
                 evaluate_kernel(y_new[:6], y_new[6:], lengths_hat, wrench_n, use_com, params,
                                 True, r_new, J_new)
                 loss_new = r_new @ r_new
@@ -79,13 +115,77 @@ def _newton_kernel(y, lengths_hat, wrench_n, use_com, params, max_iterations, lo
         for k in range(n):
             if abs(step[k]) > step_tolerance * (1.0 + abs(y_new[k])):
                 small = False
-        y = y_new
-        r[:] = r_new
-        J[:, :] = J_new
+        y[:] = y_new
+        r, r_new = r_new, r
+        J, J_new = J_new, J
         loss = loss_new
         if small:
             break
-    return y, r, it
+    r_out[:] = r
+    return it
+
+
+@njit(cache=True)
+def _newton_kernel(y, lengths_hat, wrench_n, use_com, params, max_iterations, loss_tolerance,
+                   step_tolerance, damping):
+    n = y.size
+    out = np.empty(2 * n)
+    it = _newton_core(y, lengths_hat, wrench_n, use_com, params, max_iterations, loss_tolerance,
+                      step_tolerance, damping, np.empty(6 * n * n + 6 * n), out)
+    return out[:n].copy(), out[n:].copy(), it
+
+
+# segments of NewtonSolver's packed arrays
+_SETTINGS, _CONSTS, _EA, _PARAMS, _Y, _WORK, _OUT = range(7)
+
+
+@njit(cache=True)
+def _newton_message(blob, lengths_hat, wrench, has_wrench):
+    """
+    One message of :class:`NewtonSolver`, checks to results, in one compiled call.
+
+    ``blob`` (:class:`PackedArrays`) segments: settings [max_iterations,
+    loss_tolerance, step_tolerance, damping, accept_loss, max_strain, r,
+    use_com (gravity)]; constants (2, 6): the normalized gravity wrench
+    [f; tau / r] and the wrench normalization [1, 1, 1, 1/r, 1/r, 1/r]; the
+    axial stiffness (m,); the model's params; the warm start y (n,), replaced
+    by the solution when it is acceptable; scratch memory; the output
+    (:func:`output_size`). Returns the status code.
+    """
+    settings = segment(blob, _SETTINGS)
+    consts = segment2d(blob, _CONSTS)
+    axial_stiffness = segment(blob, _EA)
+    params = segment2d(blob, _PARAMS)
+    y_state = segment(blob, _Y)
+    work = segment(blob, _WORK)
+    out = segment(blob, _OUT)
+    m = y_state.size - 6
+    n = m + 6
+    if not message_input_ok(lengths_hat, wrench, has_wrench, m):
+        out[:] = np.nan
+        tail = 2 * n + m
+        out[tail] = np.inf
+        out[tail + 1] = 0.0
+        out[tail + 2] = 1.0
+        out[tail + 3] = 0.0
+        return 1
+    wrench_n = work[:6]
+    use_com = False
+    if has_wrench:
+        for k in range(6):
+            wrench_n[k] = wrench[k] * consts[1, k]
+    else:
+        wrench_n[:] = consts[0]
+        use_com = settings[7] != 0.0
+    it = _newton_core(y_state, lengths_hat, wrench_n, use_com, params, int(settings[0]),
+                      settings[1], settings[2], settings[3], work[6:], out)
+    residual = out[n:2 * n]
+    loss = residual @ residual
+    status = finish_output(out, lengths_hat, axial_stiffness, settings[6], loss, it, 0.0,
+                           settings[4], settings[5])
+    if status == 0:
+        y_state[:] = out[:n]
+    return status
 
 
 def newton_solve(model: KinetostaticModel, undeformed_lengths, wrench, pose0, tensions0,
@@ -113,26 +213,72 @@ def newton_solve(model: KinetostaticModel, undeformed_lengths, wrench, pose0, te
                           float(step_tolerance), float(damping))
 
 
-class NewtonSolver(Solver):
-    """Damped Newton / LM (:func:`newton_solve`), warm-started from the last solution."""
+class NewtonSolver(FusedSolver):
+    """Damped Newton / LM (:func:`newton_solve`), warm-started from the last solution.
+
+    One compiled call per message (:func:`_newton_message`); the warm start
+    [pose, tensions] lives in one buffer that the compiled code updates.
+    """
 
     name = "newton"
 
     def __init__(self, model, accept_loss=DEFAULT_ACCEPT_LOSS, max_iterations: int = 100,
                  loss_tolerance: float = 1e-24, step_tolerance: float = 1e-13):
+        n = model.num_unknowns
+        packed = PackedArrays([(8,), (2, 6), (model.num_cables,), model.params.shape, (n,),
+                               (6 + newton_workspace(n).size,), (output_size(model.num_cables),)])
+        self._blob = packed.blob
+        settings, consts, ea, params, self._y, _, out = packed.views
+        self._has_state = False
         super().__init__(model, accept_loss)
         self.max_iterations = int(max_iterations)
         self.loss_tolerance = float(loss_tolerance)
         self.step_tolerance = float(step_tolerance)
+        consts[:] = (model.wrench_input(None)[0], model.normalized_wrench(np.ones(6)))
+        ea[:] = model.axial_stiffness
+        params[:] = model.params
+        settings[:] = (self.max_iterations, self.loss_tolerance, self.step_tolerance, 1e-3,
+                       self.accept_loss, MAX_STRAIN, model.r, float(model.wrench_input(None)[1]))
+        self._use_output(out)
 
-    def _solve(self, undeformed_lengths, wrench, started) -> FKResult:
-        y, r, it = newton_solve(self.model, undeformed_lengths, wrench, self._pose,
-                                self._tensions, self.max_iterations, self.loss_tolerance,
-                                self.step_tolerance)
-        result = make_result(self.model, y[:6], y[6:], undeformed_lengths, wrench, it, started,
-                             self.name, self.accept_loss, residuals=r)
-        self._remember(result)
-        return result
+    # the base class's warm start (pose, tensions) as views of the compiled state buffer
+    @property
+    def _pose(self):
+        return self._y[:6] if self._has_state else None
+
+    @_pose.setter
+    def _pose(self, value):
+        if value is None:
+            self._has_state = False
+        else:
+            self._y[:6] = value
+            self._has_state = True
+
+    @property
+    def _tensions(self):
+        return self._y[6:] if self._has_state else None
+
+    @_tensions.setter
+    def _tensions(self, value):
+        if value is None:
+            self._has_state = False
+        else:
+            self._y[6:] = value
+
+    def get_state(self):
+        return (None, None) if not self._has_state else (self._y[:6].copy(), self._y[6:].copy())
+
+    def set_state(self, state) -> None:
+        pose, tensions = state
+        if pose is None:
+            self._has_state = False
+        else:
+            self._y[:6] = pose
+            self._y[6:] = tensions
+            self._has_state = True
+
+    def _entry(self, lengths, wrench, has_wrench) -> int:
+        return _newton_message(self._blob, lengths, wrench, has_wrench)
 
 
 class LeastSquaresSolver(Solver):

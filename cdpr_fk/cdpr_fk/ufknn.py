@@ -33,13 +33,14 @@ Optimizers:
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 from numba import njit
 
-from .kinetostatics import KinetostaticModel, evaluate_kernel, solve_small
-from .solver_base import DEFAULT_ACCEPT_LOSS, FKResult, Solver, initial_tensions, make_result
+from .kinetostatics import KinetostaticModel, evaluate_kernel, solve_small_work
+from .solver_base import (
+    DEFAULT_ACCEPT_LOSS, MAX_STRAIN, FKResult, FusedSolver, PackedArrays, finish_output,
+    initial_tensions, message_input_ok, output_size, segment, segment2d)
 
 #: Table 1 of the paper.
 PAPER_SETTINGS = {"hidden_nodes": 160, "optimizer": "sgd", "learning_rate": 1e-4,
@@ -49,7 +50,7 @@ _DEFAULT_THRESHOLD = {"lm": 1e-12, "sgd": PAPER_SETTINGS["loss_threshold"]}
 _DEFAULT_MAX_ITERATIONS = {"lm": 50, "sgd": 20000}
 
 
-class UFKNN(Solver):
+class UFKNN(FusedSolver):
     """Warm-started UFKNN solver (Algorithm 1) with ``sgd`` or ``lm`` updates.
 
     Parameters
@@ -74,6 +75,10 @@ class UFKNN(Solver):
         ``lm`` also stops when the output step is below this, relative.
     seed : int
         Seed of the random initial weights.
+
+    The settings are read at construction. All state (two weight sets, the
+    normalization, the damping) lives in one packed array that the compiled
+    per-message entry :func:`_ufknn_message` reads and updates.
     """
 
     name = "ufknn"
@@ -90,9 +95,10 @@ class UFKNN(Solver):
         if int(hidden_nodes) < 1:
             raise ValueError(f"hidden_nodes must be >= 1, got {hidden_nodes}")
         threshold = _DEFAULT_THRESHOLD[optimizer] if loss_threshold is None else float(loss_threshold)
+        self._has_net = False
         super().__init__(model, accept_loss=max(threshold, accept_loss))
         self.name = "ufknn" if optimizer == "lm" else "ufknn_sgd"
-        self.hidden_nodes = int(hidden_nodes)
+        self.hidden_nodes = h = int(hidden_nodes)
         self.optimizer = optimizer
         self.learning_rate = float(learning_rate)
         self.loss_threshold = threshold
@@ -101,30 +107,65 @@ class UFKNN(Solver):
         self.step_tolerance = float(step_tolerance)
         self.seed = int(seed)
         m = model.num_cables
+        n = model.num_unknowns
         r, weight = model.r, model.weight
         self.x_scale = np.concatenate([np.full(m, r), np.full(3, weight), np.full(3, weight * r)])
         self.y_scale = np.concatenate([np.full(3, r), np.ones(3), np.full(m, weight / m)])
         self._gravity_input = model.gravity_wrench()
-        self._net = None     # (W, B, V, x_ref, y_ref)
-        self._spare = None   # buffers the next message is trained into
-        self._lam = 1e-9
+        packed = PackedArrays([(10,), (3, 6), (m,), model.params.shape, (4, n), (2,),
+                               (2, 2 * n * h + h), (_workspace_size(n, h),), (output_size(m),)])
+        self._blob = packed.blob
+        settings, consts, ea, params, self._norm, self._state, self._sets, _, out = packed.views
+        wrench_n, use_com = model.wrench_input(None)
+        settings[:] = (0.0 if optimizer == "lm" else 1.0, threshold, self.max_iterations,
+                       self.step_tolerance, self.learning_rate, self.accept_loss, MAX_STRAIN,
+                       model.r, float(use_com), h)
+        consts[:] = (self._gravity_input, wrench_n, model.normalized_wrench(np.ones(6)))
+        ea[:] = model.axial_stiffness
+        params[:] = model.params
+        self._norm[1] = self.x_scale
+        self._norm[3] = self.y_scale
+        self._state[:] = (0.0, 1e-9)
+        self._use_output(out)
 
     # ----------------------------------------------------------- state
     @property
     def initialized(self) -> bool:
-        return self._net is not None
+        return self._has_net
+
+    @property
+    def _lam(self) -> float:
+        """Damping the next ``lm`` message starts with."""
+        return float(self._state[1])
+
+    def _weights(self, which: int = 0):
+        """Views (W^T (n, h), B (h,), V (n, h)) of the current (0) or spare (1) weight set."""
+        n, h = self.model.num_unknowns, self.hidden_nodes
+        row = self._sets[int(self._state[0]) if which == 0 else 1 - int(self._state[0])]
+        return (row[:n * h].reshape(n, h), row[n * h:n * h + h], row[n * h + h:].reshape(n, h))
 
     def get_state(self):
-        return None if self._net is None else tuple(a.copy() for a in self._net)
+        """(W (h, n), B (h,), V (m+6, h), x_ref, y_ref), copies; None before initialize."""
+        if not self._has_net:
+            return None
+        WT, B, V = self._weights()
+        return (WT.T.copy(), B.copy(), V.copy(), self._norm[0].copy(), self._norm[2].copy())
 
     def set_state(self, state) -> None:
-        self._set_net(None if state is None else tuple(a.copy() for a in state))
+        self._set_net(state)
 
     def _set_net(self, net) -> None:
-        self._net = net
-        self._spare = None if net is None else tuple(np.empty_like(a) for a in net[:3])
-        # x_ref, x_scale, y_ref, y_scale in one array: one kernel argument, not four
-        self._norm = None if net is None else np.stack([net[3], self.x_scale, net[4], self.y_scale])
+        if net is None:
+            self._has_net = False
+            return
+        W, B, V, x_ref, y_ref = net
+        WT_c, B_c, V_c = self._weights()
+        WT_c[:] = np.asarray(W).T
+        B_c[:] = B
+        V_c[:] = V
+        self._norm[0] = x_ref
+        self._norm[2] = y_ref
+        self._has_net = True
 
     def _wrench_input(self, wrench) -> np.ndarray:
         """The wrench part of the network input: the weight at zero orientation if None."""
@@ -147,11 +188,11 @@ class UFKNN(Solver):
         V = rng.normal(0.0, 1.0 / np.sqrt(h), (n_in, h))
         x_ref = self._input(undeformed_lengths, wrench)
         y_ref = np.concatenate([pose, np.asarray(tensions, float)])
-        sig, offset = np.empty(h), np.empty(n_in)
-        _forward(W, B, V, np.zeros(n_in), np.zeros(n_in), np.ones(n_in), sig, offset)
-        V -= np.outer(offset, sig) / (sig @ sig)    # output offset 0 at the first input (x_n = 0)
+        sig = np.empty(h)
+        _sigmoid_vector(B, sig, np.empty(h))             # the hidden layer at x_n = 0
+        V -= np.outer(V @ sig, sig) / (sig @ sig)        # output offset 0 at the first input
         self._set_net((W, B, V, x_ref, y_ref))
-        self._lam = 1e-9
+        self._state[1] = 1e-9
         result = self.solve(undeformed_lengths, wrench)
         if not result.acceptable:
             self._set_net(None)
@@ -160,42 +201,20 @@ class UFKNN(Solver):
     # ----------------------------------------------------------- network
     def predict(self, undeformed_lengths, wrench=None) -> np.ndarray:
         """The network's output y = [s, t] (6+m,) for an input, without training."""
-        W, B, V, x_ref, y_ref = self._net
-        xn = _normalized_input(np.ascontiguousarray(undeformed_lengths, dtype=float),
-                               self._wrench_input(wrench), self._norm)
-        y = np.empty_like(y_ref)
-        _forward(W, B, V, xn, y_ref, self.y_scale, np.empty(len(B)), y)
+        y = np.empty(self.model.num_unknowns)
+        _ufknn_predict(self._blob, np.ascontiguousarray(undeformed_lengths, dtype=float),
+                       np.ascontiguousarray(self._wrench_input(wrench), dtype=float), y)
         return y
 
-    def _solve(self, undeformed_lengths, wrench, started) -> FKResult:
+    def _entry(self, lengths, wrench, has_wrench) -> int:
         """Train on this message until the loss threshold (Algorithm 1's loop).
 
-        The kernels read the current weights and train a second set of
-        buffers; the two are swapped only if the result is acceptable, so a
-        bad message never poisons the warm start (and nothing is copied in
-        Python per message).
+        One compiled call (:func:`_ufknn_message`): it reads the current
+        weights and trains the spare set, which becomes the current one only
+        if the result is acceptable, so a bad message never poisons the warm
+        start (and nothing is copied in Python per message).
         """
-        W, B, V, x_ref, y_ref = self._net
-        W_out, B_out, V_out = self._spare
-        model = self.model
-        n = model.num_unknowns
-        out = np.empty(2 * n + 3)        # y, residuals, loss, damping, accepted steps
-        wrench_n, use_com = model.wrench_input(wrench)
-        args = (W, B, V, W_out, B_out, V_out, undeformed_lengths, self._wrench_input(wrench),
-                self._norm, wrench_n, use_com, model.params, self.loss_threshold, self.max_iterations)
-        if self.optimizer == "lm":
-            it = _lm_kernel(*args, self.step_tolerance, self._lam, out)
-        else:
-            it = _sgd_kernel(*args, self.learning_rate, out)
-        loss, lam, steps = out[2 * n:].tolist()
-        if self.optimizer == "lm":
-            self._lam = min(max(lam, 1e-12), 1e-3)
-        result = make_result(model, out[:6], out[6:n], undeformed_lengths, wrench, it, started,
-                             self.name, self.accept_loss, residuals=out[n:2 * n], loss=loss)
-        if result.acceptable and steps:
-            self._net = (W_out, B_out, V_out, x_ref, y_ref)
-            self._spare = (W, B, V)
-        return result
+        return _ufknn_message(self._blob, lengths, wrench, has_wrench)
 
 
 # Reassociation lets the compiler vectorize the reductions over hidden nodes
@@ -206,11 +225,46 @@ _FAST = {"reassoc", "contract"}
 
 @njit(cache=True, fastmath=_FAST)
 def _sigmoid(z):
-    """Eq. (11), written with exp of -|z| so that it never overflows."""
+    """Eq. (11), written with exp of -|z| so that it never overflows (scalar reference)."""
     if z >= 0.0:
         return 1.0 / (1.0 + math.exp(-z))
     ez = math.exp(z)
     return ez / (1.0 + ez)
+
+
+_LN2_HI = 6.93147180369123816490e-01
+_LN2_LO = 1.90821492927058770002e-10
+_INV_LN2 = 1.44269504088896338700e+00
+
+
+@njit(cache=True, fastmath=_FAST)
+def _sigmoid_vector(z, sig, scratch):
+    """
+    Eq. (11) for every entry: sig = 1 / (1 + exp(-z)), vectorizable.
+
+    libm's exp is a scalar call that keeps the loop from being vectorized;
+    here exp(x) = 2^k exp(r), k = round(x / ln 2), |r| <= ln(2) / 2, exp(r)
+    by its Taylor series to r^13 (truncation below 1e-17) and 2^k built from
+    its bits, so the loop over hidden nodes runs on vector registers.
+    Relative error below 1e-15 (a test checks it against :func:`_sigmoid`);
+    x is clamped to [-708, 708], so sigma is about 3e-308 instead of 0 below
+    z = -708 (no overflow); a NaN stays NaN. ``scratch`` (z.size,) is
+    overwritten.
+    """
+    bits = scratch.view(np.int64)
+    for j in range(z.size):
+        x = -z[j]
+        xc = min(max(x, -708.0), 708.0)
+        kf = math.floor(xc * _INV_LN2 + 0.5)
+        r = (xc - kf * _LN2_HI) - kf * _LN2_LO
+        p = 1.0 + r * (1.0 + r * (1.0 / 2 + r * (1.0 / 6 + r * (1.0 / 24 + r * (
+            1.0 / 120 + r * (1.0 / 720 + r * (1.0 / 5040 + r * (1.0 / 40320 + r * (
+                1.0 / 362880 + r * (1.0 / 3628800 + r * (1.0 / 39916800 + r * (
+                    1.0 / 479001600))))))))))))
+        bits[j] = (np.int64(kf) + 1023) << 52
+        sig[j] = p if x == x else x        # NaN stays NaN (the clamp would drop it)
+    for j in range(z.size):
+        sig[j] = 1.0 / (1.0 + sig[j] * scratch[j])
 
 
 @njit(cache=True, fastmath=_FAST)
@@ -225,89 +279,181 @@ def _output(V, sig, y_ref, S, y):
 
 
 @njit(cache=True, fastmath=_FAST)
-def _hidden(W, B, xn, z, sig):
-    """Hidden layer: pre-activation z = W x_n + B and sigma(z), into ``z`` and ``sig``
-    (which may be the same array when z is not needed)."""
-    h, n_in = W.shape
+def _hidden(WT, B, xn, z):
+    """Hidden-layer pre-activation z = W x_n + B into ``z`` (W stored transposed, (n, h))."""
+    h = B.size
     for j in range(h):
-        acc = B[j]
-        for i in range(n_in):
-            acc += W[j, i] * xn[i]
-        z[j] = acc
-        sig[j] = _sigmoid(acc)
-
-
-@njit(cache=True, fastmath=_FAST)
-def _forward(W, B, V, xn, y_ref, S, sig, y):
-    """Hidden layer sigma(W x_n + B) into ``sig`` and output (eq. 18) into ``y``.
-
-    The one evaluation of the network (training, prediction, initialization);
-    the LM kernel uses its two parts (:func:`_hidden`, :func:`_output`).
-    """
-    _hidden(W, B, xn, sig, sig)
-    _output(V, sig, y_ref, S, y)
+        z[j] = B[j]
+    for i in range(xn.size):
+        xi = xn[i]
+        for j in range(h):
+            z[j] += WT[i, j] * xi
 
 
 @njit(cache=True)
-def _normalized_input(lengths_hat, wrench_in, norm):
-    """x_n = (x - x_ref) / x_scale for x = [lengths_hat, wrench_in]; ``norm`` rows
-    0 and 1 are x_ref and x_scale."""
+def _normalized_input(lengths_hat, wrench_in, norm, xn):
+    """x_n = (x - x_ref) / x_scale for x = [lengths_hat, wrench_in] into ``xn``;
+    ``norm`` rows 0 and 1 are x_ref and x_scale. Returns 1 + |x_n|^2."""
     m = lengths_hat.size
-    xn = np.empty(m + 6)
+    xx1 = 1.0
     for i in range(m + 6):
         xi = lengths_hat[i] if i < m else wrench_in[i - m]
         xn[i] = (xi - norm[0, i]) / norm[1, i]
-    return xn
+        xx1 += xn[i] * xn[i]
+    return xx1
+
+
+def _workspace_size(n: int, h: int) -> int:
+    """Scratch floats of the per-message kernels: 8 h-vectors, n x h, 4 n x n, 8 n, 6."""
+    return 8 * h + n * h + 4 * n * n + 8 * n + 6
+
+
+# segments of the UFKNN's packed arrays
+_SETTINGS, _CONSTS, _EA, _PARAMS, _NORM, _STATE, _SETS, _WORK, _OUT = range(9)
+
+
+@njit(cache=True)
+def _weight_set(sets, row, n, h):
+    """Views W^T (n, h), B (h,), V (n, h) of one row of the weight sets."""
+    w = sets[row]
+    return (w[:n * h].reshape((n, h)), w[n * h:n * h + h], w[n * h + h:].reshape((n, h)))
+
+
+@njit(cache=True)
+def _ufknn_predict(blob, lengths_hat, wrench_in, y):
+    """The current network's output for one input, into ``y`` (n,)."""
+    norm = segment2d(blob, _NORM)
+    sets = segment2d(blob, _SETS)
+    work = segment(blob, _WORK)
+    h = int(segment(blob, _SETTINGS)[9])
+    n = y.size
+    WT, B, V = _weight_set(sets, int(segment(blob, _STATE)[0]), n, h)
+    xn = work[:n]
+    z = work[n:n + h]
+    _normalized_input(lengths_hat, wrench_in, norm, xn)
+    _hidden(WT, B, xn, z)
+    _sigmoid_vector(z, z, work[n + h:n + 2 * h])
+    _output(V, z, norm[2], norm[3], y)
+
+
+@njit(cache=True)
+def _ufknn_message(blob, lengths_hat, wrench, has_wrench):
+    """
+    One message of :class:`UFKNN`, input checks to results, in one compiled call.
+
+    ``blob`` segments (:class:`PackedArrays`): settings [optimizer (0 lm,
+    1 sgd), loss_threshold, max_iterations, step_tolerance, learning_rate,
+    accept_loss, max_strain, r, use_com (gravity), h]; constants (3, 6): the
+    network's wrench input without a wrench (the weight at zero orientation),
+    the normalized gravity wrench, the wrench normalization; the axial
+    stiffness (m,); the model's params; norm (4, n): x_ref, x_scale, y_ref,
+    y_scale; state [current weight set (0/1), damping]; the two weight sets;
+    scratch memory; the output (:func:`output_size`). The spare set is
+    trained; it becomes the current one only if the result is acceptable.
+    Returns the status code.
+    """
+    settings = segment(blob, _SETTINGS)
+    consts = segment2d(blob, _CONSTS)
+    norm = segment2d(blob, _NORM)
+    state = segment(blob, _STATE)
+    sets = segment2d(blob, _SETS)
+    work = segment(blob, _WORK)
+    out = segment(blob, _OUT)
+    n = norm.shape[1]
+    m = n - 6
+    tail = 2 * n + m
+    if not message_input_ok(lengths_hat, wrench, has_wrench, m):
+        out[:] = np.nan
+        out[tail] = np.inf
+        out[tail + 1] = 0.0
+        out[tail + 2] = 1.0
+        out[tail + 3] = 0.0
+        return 1
+    h = int(settings[9])
+    wrench_n = work[:6]
+    use_com = False
+    if has_wrench:
+        wrench_in = wrench
+        for k in range(6):
+            wrench_n[k] = wrench[k] * consts[2, k]
+    else:
+        wrench_in = consts[0]
+        wrench_n[:] = consts[1]
+        use_com = settings[8] != 0.0
+    current = int(state[0])
+    WT_in, B_in, V_in = _weight_set(sets, current, n, h)
+    WT, B, V = _weight_set(sets, 1 - current, n, h)
+    params = segment2d(blob, _PARAMS)
+    rest = work[6:]
+    if settings[0] == 0.0:
+        it, loss, lam, steps = _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in,
+                                        norm, wrench_n, use_com, params, settings[1],
+                                        int(settings[2]), settings[3], state[1], rest, out)
+        state[1] = min(max(lam, 1e-12), 1e-3)
+    else:
+        it, loss = _sgd_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, norm,
+                             wrench_n, use_com, params, settings[1], int(settings[2]),
+                             settings[4], rest, out)
+        steps = it
+    status = finish_output(out, lengths_hat, segment(blob, _EA), settings[7], loss, it, steps,
+                           settings[5], settings[6])
+    if status == 0 and steps > 0:
+        state[0] = 1 - current
+    return status
 
 
 @njit(cache=True, fastmath=_FAST)
-def _lm_kernel(W_in, B_in, V_in, W, B, V, lengths_hat, wrench_in, norm, wrench_n, use_com, params,
-               loss_threshold, max_iterations, step_tolerance, lam, out):
+def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, norm, wrench_n, use_com,
+             params, loss_threshold, max_iterations, step_tolerance, lam, work, out):
     """Gauss-Newton / LM in weight space (module docstring), for one message.
 
-    Reads the current weights W_in, B_in, V_in (left unchanged) and writes the
-    trained ones into the buffers W, B, V. ``norm`` rows are x_ref, x_scale,
-    y_ref, S; the input is x = [lengths_hat, wrench_in].
+    Reads the current weights W_in^T, B_in, V_in (left unchanged) and writes
+    the trained ones into W^T, B, V (W is stored transposed, (n, h), so that
+    every loop over hidden nodes is contiguous). ``norm`` rows are x_ref,
+    x_scale, y_ref, S; the input is x = [lengths_hat, wrench_in]. ``work``:
+    scratch (:func:`_workspace_size`); y (n,) and the residuals (n,) go to
+    ``out[:2n]``. Returns (iterations, loss, damping to start the next
+    message with, accepted steps; 0: the buffers were not written).
 
-    ``out`` (2 n + 3,) receives y (n,), the residuals (n,), then the loss, the
-    damping to start the next message with, and the number of accepted steps
-    (0: the buffers were not written and the current weights still hold).
-    Returns the number of iterations.
-
-    Cost per message, where it matters at 1 kHz: a trial step is evaluated
-    without building the trial weights (W x + B moves by -q (1 + |x_n|^2),
-    V sigma by -e (sigma . sigma_new)); weights are written once per accepted
-    step, straight from the current set into the buffers; the model Jacobian
-    is only computed when another iteration follows. Explicit loops over
-    preallocated buffers: for these sizes (h = 160, n = m + 6 = 10) BLAS calls
-    and temporaries cost more than the flops.
+    Cost per message, where it matters at 1 kHz: no allocation; a trial step
+    is evaluated without building the trial weights (W x + B moves by
+    -q (1 + |x_n|^2), V sigma by -e (sigma . sigma_new)); weights are written
+    once per accepted step, straight from the current set into the buffers;
+    the model Jacobian is only computed when another iteration follows; the
+    kernel K is built from its lower triangle and Jy K Jy^T from its lower
+    triangle (both symmetric); the sigmoid is vectorized.
     """
-    h, n = W_in.shape
+    h = B_in.size
+    n = norm.shape[1]
     y_ref, S = norm[2], norm[3]
-    xn = _normalized_input(lengths_hat, wrench_in, norm)
-    xx1 = 1.0
-    for i in range(n):
-        xx1 += xn[i] * xn[i]
-    z = np.empty(h)
-    sig = np.empty(h)
-    z_new = np.empty(h)
-    sig_new = np.empty(h)
-    dsig = np.empty(h)
-    q = np.empty(h)
+    z = work[0:h]
+    sig = work[h:2 * h]
+    z_new = work[2 * h:3 * h]
+    sig_new = work[3 * h:4 * h]
+    dsig = work[4 * h:5 * h]
+    q = work[5 * h:6 * h]
+    scratch = work[6 * h:7 * h]
+    o = 8 * h
+    Vd = work[o:o + n * h].reshape((n, h))
+    o += n * h
+    Jy = work[o:o + n * n].reshape((n, n))
+    K = work[o + n * n:o + 2 * n * n].reshape((n, n))
+    A = work[o + 2 * n * n:o + 3 * n * n].reshape((n, n))
+    M = work[o + 3 * n * n:o + 4 * n * n].reshape((n, n))
+    o += 4 * n * n
+    xn = work[o:o + n]
+    y_new = work[o + n:o + 2 * n]
+    r_new = work[o + 2 * n:o + 3 * n]
+    g = work[o + 3 * n:o + 4 * n]
+    e = work[o + 4 * n:o + 5 * n]
+    JK_row = work[o + 5 * n:o + 6 * n]
     y = out[:n]
     r = out[n:2 * n]
-    y_new = np.empty(n)
-    r_new = np.empty(n)
-    Jy = np.empty((n, n))
-    K = np.empty((n, n))
-    Vd = np.empty((n, h))
-    JK = np.empty((n, n))
-    A = np.empty((n, n))
-    g = np.empty(n)
-    e = np.empty(n)
-    _hidden(W_in, B_in, xn, z, sig)
+    xx1 = _normalized_input(lengths_hat, wrench_in, norm, xn)
+    _hidden(WT_in, B_in, xn, z)
+    _sigmoid_vector(z, sig, scratch)
     _output(V_in, sig, y_ref, S, y)
-    Wc, Bc, Vc = W_in, B_in, V_in            # the current weights
+    WTc, Bc, Vc = WT_in, B_in, V_in            # the current weights
     evaluate_kernel(y[:6], y[6:], lengths_hat, wrench_n, use_com, params, True, r, Jy)
     loss = r @ r
     it = 0
@@ -332,20 +478,20 @@ def _lm_kernel(W_in, B_in, V_in, W, B, V, lengths_hat, wrench_in, norm, wrench_n
                     val += S[k] * S[k] * sig2
                 K[k, l] = val
                 K[l, k] = val
-        # A = Jy K Jy^T
-        for k in range(n):
-            for l in range(n):
-                acc = 0.0
-                for p in range(n):
-                    acc += Jy[k, p] * K[p, l]
-                JK[k, l] = acc
+        # A = Jy K Jy^T, row by row, lower triangle mirrored
         trace = 0.0
         for k in range(n):
             for l in range(n):
                 acc = 0.0
                 for p in range(n):
-                    acc += JK[k, p] * Jy[l, p]
+                    acc += Jy[k, p] * K[p, l]
+                JK_row[l] = acc
+            for l in range(k + 1):
+                acc = 0.0
+                for p in range(n):
+                    acc += JK_row[p] * Jy[l, p]
                 A[k, l] = acc
+                A[l, k] = acc
             trace += A[k, k]
         scale = trace / n
         accepted = False
@@ -353,7 +499,7 @@ def _lm_kernel(W_in, B_in, V_in, W, B, V, lengths_hat, wrench_in, norm, wrench_n
         for _ in range(12):
             for k in range(n):
                 A[k, k] += lam * scale
-            ok = solve_small(A, r, g)
+            ok = solve_small_work(A, r, g, M)
             for k in range(n):
                 A[k, k] -= lam * scale
             if not ok:
@@ -367,13 +513,15 @@ def _lm_kernel(W_in, B_in, V_in, W, B, V, lengths_hat, wrench_in, norm, wrench_n
             for j in range(h):            # back-propagation to the hidden layer
                 q[j] = 0.0
             for k in range(n):
+                ek = e[k]
                 for j in range(h):
-                    q[j] += Vc[k, j] * e[k]
-            overlap = 0.0                 # sigma . sigma_new
+                    q[j] += Vc[k, j] * ek
             for j in range(h):
                 q[j] *= dsig[j]
                 z_new[j] = z[j] - q[j] * xx1
-                sig_new[j] = _sigmoid(z_new[j])
+            _sigmoid_vector(z_new, sig_new, scratch)
+            overlap = 0.0                 # sigma . sigma_new
+            for j in range(h):
                 overlap += sig[j] * sig_new[j]
             _output(Vc, sig_new, y_ref, S, y_new)
             for k in range(n):
@@ -389,14 +537,17 @@ def _lm_kernel(W_in, B_in, V_in, W, B, V, lengths_hat, wrench_in, norm, wrench_n
         if not accepted:
             break
         # commit the step: W -= q x_n^T, B -= q, V -= e sigma^T (read current, write buffers)
+        for i in range(n):
+            xi = xn[i]
+            for j in range(h):
+                WT[i, j] = WTc[i, j] - xi * q[j]
         for j in range(h):
-            for i in range(n):
-                W[j, i] = Wc[j, i] - q[j] * xn[i]
             B[j] = Bc[j] - q[j]
         for k in range(n):
+            ek = e[k]
             for j in range(h):
-                V[k, j] = Vc[k, j] - e[k] * sig[j]
-        Wc, Bc, Vc = W, B, V
+                V[k, j] = Vc[k, j] - ek * sig[j]
+        WTc, Bc, Vc = WT, B, V
         steps += 1
         small = True
         for k in range(n):
@@ -410,42 +561,63 @@ def _lm_kernel(W_in, B_in, V_in, W, B, V, lengths_hat, wrench_in, norm, wrench_n
         if small or loss <= loss_threshold or it >= max_iterations:
             break
         evaluate_kernel(y[:6], y[6:], lengths_hat, wrench_n, use_com, params, True, r, Jy)
-    out[2 * n] = loss
-    out[2 * n + 1] = lam
-    out[2 * n + 2] = steps
-    return it
+    return it, loss, lam, steps
 
 
-@njit(cache=True)
-def _sgd_kernel(W_in, B_in, V_in, W, B, V, lengths_hat, wrench_in, norm, wrench_n, use_com, params,
-                loss_threshold, max_iterations, alpha, out):
-    """The paper's gradient-descent update, eqs. (15)-(17), on the buffers W, B, V.
+@njit(cache=True, fastmath=_FAST)
+def _sgd_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, norm, wrench_n, use_com,
+              params, loss_threshold, max_iterations, alpha, work, out):
+    """The paper's gradient-descent update, eqs. (15)-(17), on the buffers W^T, B, V.
 
-    Arguments and ``out`` as :func:`_lm_kernel` (its damping slot is left as 0).
+    Arguments as :func:`_lm_core`. Returns (iterations, loss).
     """
-    W[:, :] = W_in
+    h = B_in.size
+    n = norm.shape[1]
+    WT[:, :] = WT_in
     B[:] = B_in
     V[:, :] = V_in
-    xn = _normalized_input(lengths_hat, wrench_in, norm)
     y_ref, S = norm[2], norm[3]
-    n_out = y_ref.size
-    y = out[:n_out]
-    r = out[n_out:2 * n_out]
-    Jy = np.empty((n_out, n_out))
-    sig = np.empty(B.size)
+    sig = work[0:h]
+    q = work[h:2 * h]
+    scratch = work[2 * h:3 * h]
+    o = 8 * h + n * h
+    Jy = work[o:o + n * n].reshape((n, n))
+    o += 4 * n * n
+    xn = work[o:o + n]
+    e = work[o + n:o + 2 * n]
+    y = out[:n]
+    r = out[n:2 * n]
+    _normalized_input(lengths_hat, wrench_in, norm, xn)
     it = 0
     while True:
-        _forward(W, B, V, xn, y_ref, S, sig, y)
+        _hidden(WT, B, xn, sig)
+        _sigmoid_vector(sig, sig, scratch)
+        _output(V, sig, y_ref, S, y)
         evaluate_kernel(y[:6], y[6:], lengths_hat, wrench_n, use_com, params, True, r, Jy)
         loss = r @ r
         if loss <= loss_threshold or it >= max_iterations or not np.isfinite(loss):
-            out[2 * n_out] = loss
-            out[2 * n_out + 1] = 0.0
-            out[2 * n_out + 2] = it
-            return it
+            return it, loss
         it += 1
-        e = S * (2.0 * (Jy.T @ r))                # dL/d(V sigma), eqs. (20)-(22)
-        q = (sig * (1.0 - sig)) * (V.T @ e)
-        V -= alpha * np.outer(e, sig)             # eq. (16)
-        B -= alpha * q                            # eq. (17)
-        W -= alpha * np.outer(q, xn)              # eq. (15)
+        for p in range(n):                        # dL/d(V sigma), eqs. (20)-(22)
+            acc = 0.0
+            for k in range(n):
+                acc += Jy[k, p] * r[k]
+            e[p] = S[p] * 2.0 * acc
+        for j in range(h):
+            q[j] = 0.0
+        for k in range(n):
+            ek = e[k]
+            for j in range(h):
+                q[j] += V[k, j] * ek
+        for j in range(h):
+            q[j] *= sig[j] * (1.0 - sig[j])
+        for k in range(n):                        # eq. (16)
+            ek = alpha * e[k]
+            for j in range(h):
+                V[k, j] -= ek * sig[j]
+        for j in range(h):                        # eq. (17)
+            B[j] -= alpha * q[j]
+        for i in range(n):                        # eq. (15)
+            xi = alpha * xn[i]
+            for j in range(h):
+                WT[i, j] -= xi * q[j]

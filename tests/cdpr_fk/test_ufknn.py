@@ -50,19 +50,18 @@ def test_lm_step_moves_output_by_the_newton_step(craft):
     mdl, truth = craft
     net = UFKNN(mdl)
     net.initialize(truth.poses[0], truth.tensions[0], truth.undeformed_lengths[0])
-    W, B, V, x_ref, y_ref = net.get_state()
     la = truth.undeformed_lengths[40]                     # 20 mm along the path
     y0 = net.predict(la)
     r, J = mdl.residuals_and_jacobian(y0[:6], y0[6:], la)
     newton_y = y0 - np.linalg.solve(J, r)
-    wn, use_com = mdl.wrench_input(None)
-    buffers = (np.empty_like(W), np.empty_like(B), np.empty_like(V))
+    one_step = UFKNN(mdl, loss_threshold=0.0, max_iterations=1, step_tolerance=0.0)
+    one_step.set_state(net.get_state())
+    one_step._state[1] = 1e-14                            # the damping of the next message
+    one_step.solve_into(la)
     n = mdl.num_unknowns
-    out = np.empty(2 * n + 3)
-    norm = np.stack([x_ref, net.x_scale, y_ref, net.y_scale])
-    it = ufknn_module._lm_kernel(W, B, V, *buffers, la, mdl.gravity_wrench(), norm, wn, use_com, mdl.params,
-                                 0.0, 1, 0.0, 1e-14, out)
-    assert it == 1 and out[-1] == 1                      # one iteration, one accepted step
+    out = one_step.out
+    tail = 2 * n + mdl.num_cables                         # loss, iterations, status, steps
+    assert out[tail + 1] == 1 and out[tail + 3] == 1     # one iteration, one accepted step
     y1 = out[:n]
     assert np.abs(y1 - newton_y).max() < 1e-3 * np.abs(newton_y - y0).max()
 
