@@ -15,6 +15,7 @@ import gc
 import inspect
 import math
 import sys
+import time
 from collections import Counter
 from pathlib import Path
 from typing import Callable
@@ -31,6 +32,9 @@ NODE_NAME = 'cdpr_fk'
 SOLVERS = ('ufknn', 'newton', 'lsq')
 OPTIMIZERS = ('lm', 'sgd')
 EXECUTORS = ('lean', 'rclpy')
+
+#: Returned by FkProcessor._solve for an accepted fast-path solve (results in the solver's buffers).
+_FAST = object()
 
 # Solve outcomes that publish nothing (counted beside the input rejections).
 FAIL_NO_EQUILIBRIUM = 'no_equilibrium'
@@ -135,7 +139,10 @@ class FkProcessor:
                  stale_wrench_timeout: float = 1.0,
                  log: Callable[[str, str, str], None] | None = None):
         from cdpr_fk.kinetostatics import KinetostaticModel
+        from cdpr_fk.solver_base import STATUS_OK, FKResult
         from cdpr_fk.solvers import make_solver
+        self._status_ok = STATUS_OK
+        self._result_from_output = FKResult.from_output
         if solver not in SOLVERS:
             raise ConfigError(f"parameter solver: {solver!r} is not one of {', '.join(SOLVERS)}")
         self.robot = robot
@@ -178,8 +185,15 @@ class FkProcessor:
         self.cold_starts = 0
         self.consecutive_failures = 0
         self.solve_times = RingBuffer(1000)
-        self.last_result = None                      # last FKResult (any outcome)
-        self.last_accepted = None                    # (FKResult, undeformed lengths, wrench)
+        self._last_result = None                     # last FKResult unless the fast path's
+        self._last_accepted = None                   # (FKResult, undeformed lengths, wrench)
+        # The fast path (one compiled call per message, results in the solver's
+        # buffers) builds no FKResult: an accepted solve's output is copied here
+        # and the FKResult made only when diagnostics ask for it.
+        self._fast_out = np.empty_like(self.solver.out)
+        self._fast_inputs = None                     # (lengths, wrench, solve time) or None
+        self._fast_result = None                     # FKResult built from _fast_out
+        self._last_is_fast = False
         self.last_error = ''
         self.last_stamp_ns: int | None = None
 
@@ -217,9 +231,13 @@ class FkProcessor:
         result = self._solve(lengths, self.wrench)
         if result is None:
             return None
-        tensions = result.tensions
-        cv.pose_to_pose_stamped(result.pose, stamp, out=self.pose_msg)
-        cv.tensions_to_joint_state(self.cable_names, tensions, result.elongated_lengths, stamp,
+        if result is _FAST:
+            solver = self.solver
+            pose, tensions, elongated = solver.out_pose, solver.out_tensions, solver.out_elongated
+        else:
+            pose, tensions, elongated = result.pose, result.tensions, result.elongated_lengths
+        cv.pose_to_pose_stamped(pose, stamp, out=self.pose_msg)
+        cv.tensions_to_joint_state(self.cable_names, tensions, elongated, stamp,
                                    out=self.tension_msg)
         self.messages_out += 1
         return self.pose_msg, self.tension_msg
@@ -264,9 +282,32 @@ class FkProcessor:
         return cs
 
     def _record(self, result) -> None:
-        self.last_result = result
+        self._last_result = result
+        self._last_is_fast = False
         if math.isfinite(result.solve_time):
             self.solve_times.append(result.solve_time)
+
+    def _fast_accepted(self):
+        """The FKResult of the last accepted fast-path solve (built once, on demand)."""
+        if self._fast_result is None:
+            lengths, wrench, elapsed = self._fast_inputs
+            self._fast_result = self._result_from_output(
+                self.model, self._fast_out, lengths, self.solver.name, self.solver.accept_loss,
+                elapsed)
+        return self._fast_result
+
+    @property
+    def last_result(self):
+        """The last solve's FKResult (any outcome), None before the first message."""
+        return self._fast_accepted() if self._last_is_fast else self._last_result
+
+    @property
+    def last_accepted(self):
+        """(FKResult, undeformed lengths, wrench or None) of the last published solve."""
+        if self._last_accepted is None and self._fast_inputs is not None:
+            lengths, wrench, _ = self._fast_inputs
+            return self._fast_accepted(), lengths, wrench
+        return self._last_accepted
 
     def _solve(self, lengths, wrench):
         try:
@@ -280,20 +321,36 @@ class FkProcessor:
             return None
         if result is None:
             return None
+        if result is _FAST:
+            self.consecutive_failures = 0
+            return result
         if not result.acceptable:   # converged, finite pose and tensions, taut
             self._fail(result.status, result.message)
             return None
         self.consecutive_failures = 0
-        self.last_accepted = (result, lengths.copy(), None if wrench is None else wrench.copy())
+        self._last_accepted = (result, lengths.copy(), None if wrench is None else wrench.copy())
+        self._fast_inputs = None
         return result
 
     def _warm_solve(self, lengths, wrench):
         # The solvers keep their warm start unless a result is acceptable (a
         # documented guarantee of cdpr_fk.solvers), so nothing is copied here.
-        result = self.solver.solve(lengths, wrench)
+        # One compiled call; an FKResult is only built for a failure.
+        started = time.perf_counter()
+        status = self.solver.solve_into(lengths, wrench)
+        elapsed = time.perf_counter() - started
+        if status == self._status_ok:
+            self.solve_times.append(elapsed)
+            # lengths is a new array per message and a wrench is replaced, never
+            # written in place, so references suffice
+            np.copyto(self._fast_out, self.solver.out)
+            self._fast_inputs = (lengths, wrench, elapsed)
+            self._fast_result = None
+            self._last_accepted = None
+            self._last_is_fast = True
+            return _FAST
+        result = self.solver.result_from_output(lengths, wrench, elapsed)
         self._record(result)
-        if result.acceptable:
-            return result
         self.consecutive_failures += 1
         self._fail(result.status, result.message)
         if self.consecutive_failures >= self.cold_start_after_failures:
