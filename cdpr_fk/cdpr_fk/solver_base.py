@@ -108,17 +108,17 @@ class FKResult:
         n = m + 6
         c = out.copy()
         tail = 2 * n + m
-        loss = float(c[tail])
-        status = int(c[tail + 2])
+        loss, iterations, status = c[tail:tail + 3].tolist()
         converged = status != STATUS_INVALID_INPUT and loss <= accept_loss
         if not message:
             message = 'converged' if converged else 'loss above threshold'
         result = object.__new__(cls)
-        result.__dict__.update(
-            pose=c[:6], tensions=c[6:n], iterations=int(c[tail + 1]), loss=loss,
-            converged=converged, residuals=c[n:2 * n], undeformed_lengths=undeformed_lengths,
-            model=model, solve_time=solve_time, solver=solver, message=message,
-            min_hessian_eigenvalue=float('nan'), acceptable=status == STATUS_OK)
+        result.__dict__ = {
+            'pose': c[:6], 'tensions': c[6:n], 'iterations': int(iterations), 'loss': loss,
+            'converged': converged, 'residuals': c[n:2 * n],
+            'undeformed_lengths': undeformed_lengths, 'model': model, 'solve_time': solve_time,
+            'solver': solver, 'message': message, 'min_hessian_eigenvalue': math.nan,
+            'acceptable': status == STATUS_OK}
         return result
 
     @property

@@ -112,19 +112,24 @@ class UFKNN(FusedSolver):
         self.x_scale = np.concatenate([np.full(m, r), np.full(3, weight), np.full(3, weight * r)])
         self.y_scale = np.concatenate([np.full(3, r), np.ones(3), np.full(m, weight / m)])
         self._gravity_input = model.gravity_wrench()
-        packed = PackedArrays([(10,), (3, 6), (m,), model.params.shape, (4, n), (2,),
-                               (2, 2 * n * h + h), (_workspace_size(n, h),), (output_size(m),)])
+        set_size = 2 * n * h + h
+        packed = PackedArrays([(10,), (18,), (m,), model.params.shape, (n,), (n,), (n,), (n,),
+                               (2,), (set_size,), (set_size,), (_workspace_size(n, h),),
+                               (output_size(m),)])
         self._blob = packed.blob
-        settings, consts, ea, params, self._norm, self._state, self._sets, _, out = packed.views
+        (settings, consts, ea, params, self._x_ref, x_scale, self._y_ref, y_scale, self._state,
+         set0, set1, _, out) = packed.views
+        self._sets = (set0, set1)
         wrench_n, use_com = model.wrench_input(None)
         settings[:] = (0.0 if optimizer == "lm" else 1.0, threshold, self.max_iterations,
                        self.step_tolerance, self.learning_rate, self.accept_loss, MAX_STRAIN,
                        model.r, float(use_com), h)
-        consts[:] = (self._gravity_input, wrench_n, model.normalized_wrench(np.ones(6)))
+        consts[:] = np.concatenate([self._gravity_input, wrench_n,
+                                    model.normalized_wrench(np.ones(6))])
         ea[:] = model.axial_stiffness
         params[:] = model.params
-        self._norm[1] = self.x_scale
-        self._norm[3] = self.y_scale
+        x_scale[:] = self.x_scale
+        y_scale[:] = self.y_scale
         self._state[:] = (0.0, 1e-9)
         self._use_output(out)
 
@@ -149,7 +154,7 @@ class UFKNN(FusedSolver):
         if not self._has_net:
             return None
         WT, B, V = self._weights()
-        return (WT.T.copy(), B.copy(), V.copy(), self._norm[0].copy(), self._norm[2].copy())
+        return (WT.T.copy(), B.copy(), V.copy(), self._x_ref.copy(), self._y_ref.copy())
 
     def set_state(self, state) -> None:
         self._set_net(state)
@@ -163,8 +168,8 @@ class UFKNN(FusedSolver):
         WT_c[:] = np.asarray(W).T
         B_c[:] = B
         V_c[:] = V
-        self._norm[0] = x_ref
-        self._norm[2] = y_ref
+        self._x_ref[:] = x_ref
+        self._y_ref[:] = y_ref
         self._has_net = True
 
     def _wrench_input(self, wrench) -> np.ndarray:
@@ -267,38 +272,43 @@ def _sigmoid_vector(z, sig, scratch):
         sig[j] = 1.0 / (1.0 + sig[j] * scratch[j])
 
 
+# Matrices in the compiled code are flat row-major arrays, read a row slice at
+# a time (a numba reshape costs ~50 ns, as much as 500 multiply-adds; a slice
+# ~1 ns, and indexing a slice by the loop variable keeps the loop vectorized).
 @njit(cache=True, fastmath=_FAST)
 def _output(V, sig, y_ref, S, y):
-    """Output layer, eq. (18): y = y_ref + S (V sigma), into ``y``."""
+    """Output layer, eq. (18): y = y_ref + S (V sigma), into ``y``; V flat (n h,)."""
     h = sig.size
     for k in range(y.size):
         acc = 0.0
+        v = V[k * h:(k + 1) * h]
         for j in range(h):
-            acc += V[k, j] * sig[j]
+            acc += v[j] * sig[j]
         y[k] = y_ref[k] + S[k] * acc
 
 
 @njit(cache=True, fastmath=_FAST)
 def _hidden(WT, B, xn, z):
-    """Hidden-layer pre-activation z = W x_n + B into ``z`` (W stored transposed, (n, h))."""
+    """Hidden-layer pre-activation z = W x_n + B into ``z``; W^T flat (n h,)."""
     h = B.size
     for j in range(h):
         z[j] = B[j]
     for i in range(xn.size):
         xi = xn[i]
+        w = WT[i * h:(i + 1) * h]
         for j in range(h):
-            z[j] += WT[i, j] * xi
+            z[j] += w[j] * xi
 
 
 @njit(cache=True)
-def _normalized_input(lengths_hat, wrench_in, norm, xn):
-    """x_n = (x - x_ref) / x_scale for x = [lengths_hat, wrench_in] into ``xn``;
-    ``norm`` rows 0 and 1 are x_ref and x_scale. Returns 1 + |x_n|^2."""
+def _normalized_input(lengths_hat, wrench_in, x_ref, x_scale, xn):
+    """x_n = (x - x_ref) / x_scale for x = [lengths_hat, wrench_in] into ``xn``.
+    Returns 1 + |x_n|^2."""
     m = lengths_hat.size
     xx1 = 1.0
     for i in range(m + 6):
         xi = lengths_hat[i] if i < m else wrench_in[i - m]
-        xn[i] = (xi - norm[0, i]) / norm[1, i]
+        xn[i] = (xi - x_ref[i]) / x_scale[i]
         xx1 += xn[i] * xn[i]
     return xx1
 
@@ -309,31 +319,30 @@ def _workspace_size(n: int, h: int) -> int:
 
 
 # segments of the UFKNN's packed arrays
-_SETTINGS, _CONSTS, _EA, _PARAMS, _NORM, _STATE, _SETS, _WORK, _OUT = range(9)
+(_SETTINGS, _CONSTS, _EA, _PARAMS, _XREF, _XSCALE, _YREF, _YSCALE, _STATE, _SET0, _SET1, _WORK,
+ _OUT) = range(13)
 
 
 @njit(cache=True)
-def _weight_set(sets, row, n, h):
-    """Views W^T (n, h), B (h,), V (n, h) of one row of the weight sets."""
-    w = sets[row]
-    return (w[:n * h].reshape((n, h)), w[n * h:n * h + h], w[n * h + h:].reshape((n, h)))
+def _weight_set(blob, which, n, h):
+    """Flat views W^T (n h,), B (h,), V (n h,) of weight set ``which`` (0 or 1)."""
+    w = segment(blob, _SET0 + which)
+    return w[:n * h], w[n * h:n * h + h], w[n * h + h:]
 
 
 @njit(cache=True)
 def _ufknn_predict(blob, lengths_hat, wrench_in, y):
     """The current network's output for one input, into ``y`` (n,)."""
-    norm = segment2d(blob, _NORM)
-    sets = segment2d(blob, _SETS)
     work = segment(blob, _WORK)
     h = int(segment(blob, _SETTINGS)[9])
     n = y.size
-    WT, B, V = _weight_set(sets, int(segment(blob, _STATE)[0]), n, h)
+    WT, B, V = _weight_set(blob, int(segment(blob, _STATE)[0]), n, h)
     xn = work[:n]
     z = work[n:n + h]
-    _normalized_input(lengths_hat, wrench_in, norm, xn)
+    _normalized_input(lengths_hat, wrench_in, segment(blob, _XREF), segment(blob, _XSCALE), xn)
     _hidden(WT, B, xn, z)
     _sigmoid_vector(z, z, work[n + h:n + 2 * h])
-    _output(V, z, norm[2], norm[3], y)
+    _output(V, z, segment(blob, _YREF), segment(blob, _YSCALE), y)
 
 
 @njit(cache=True)
@@ -343,24 +352,23 @@ def _ufknn_message(blob, lengths_hat, wrench, has_wrench):
 
     ``blob`` segments (:class:`PackedArrays`): settings [optimizer (0 lm,
     1 sgd), loss_threshold, max_iterations, step_tolerance, learning_rate,
-    accept_loss, max_strain, r, use_com (gravity), h]; constants (3, 6): the
+    accept_loss, max_strain, r, use_com (gravity), h]; constants (18,): the
     network's wrench input without a wrench (the weight at zero orientation),
     the normalized gravity wrench, the wrench normalization; the axial
-    stiffness (m,); the model's params; norm (4, n): x_ref, x_scale, y_ref,
-    y_scale; state [current weight set (0/1), damping]; the two weight sets;
-    scratch memory; the output (:func:`output_size`). The spare set is
-    trained; it becomes the current one only if the result is acceptable.
+    stiffness (m,); the model's params; x_ref, x_scale, y_ref, y_scale (n,
+    each); state [current weight set (0/1), damping]; the two weight sets
+    (W^T, B, V flat); scratch memory; the output (:func:`output_size`). The
+    spare set is trained; it becomes the current one only if the result is
+    acceptable.
     Returns the status code.
     """
     settings = segment(blob, _SETTINGS)
-    consts = segment2d(blob, _CONSTS)
-    norm = segment2d(blob, _NORM)
+    consts = segment(blob, _CONSTS)
     state = segment(blob, _STATE)
-    sets = segment2d(blob, _SETS)
     work = segment(blob, _WORK)
     out = segment(blob, _OUT)
-    n = norm.shape[1]
-    m = n - 6
+    m = segment(blob, _EA).size
+    n = m + 6
     tail = 2 * n + m
     if not message_input_ok(lengths_hat, wrench, has_wrench, m):
         out[:] = np.nan
@@ -375,25 +383,28 @@ def _ufknn_message(blob, lengths_hat, wrench, has_wrench):
     if has_wrench:
         wrench_in = wrench
         for k in range(6):
-            wrench_n[k] = wrench[k] * consts[2, k]
+            wrench_n[k] = wrench[k] * consts[12 + k]
     else:
-        wrench_in = consts[0]
-        wrench_n[:] = consts[1]
+        wrench_in = consts[0:6]
+        wrench_n[:] = consts[6:12]
         use_com = settings[8] != 0.0
     current = int(state[0])
-    WT_in, B_in, V_in = _weight_set(sets, current, n, h)
-    WT, B, V = _weight_set(sets, 1 - current, n, h)
+    WT_in, B_in, V_in = _weight_set(blob, current, n, h)
+    WT, B, V = _weight_set(blob, 1 - current, n, h)
     params = segment2d(blob, _PARAMS)
+    x_ref, x_scale = segment(blob, _XREF), segment(blob, _XSCALE)
+    y_ref, S = segment(blob, _YREF), segment(blob, _YSCALE)
     rest = work[6:]
     if settings[0] == 0.0:
         it, loss, lam, steps = _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in,
-                                        norm, wrench_n, use_com, params, settings[1],
-                                        int(settings[2]), settings[3], state[1], rest, out)
+                                        x_ref, x_scale, y_ref, S, wrench_n, use_com, params,
+                                        settings[1], int(settings[2]), settings[3], state[1],
+                                        rest, out)
         state[1] = min(max(lam, 1e-12), 1e-3)
     else:
-        it, loss = _sgd_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, norm,
-                             wrench_n, use_com, params, settings[1], int(settings[2]),
-                             settings[4], rest, out)
+        it, loss = _sgd_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref,
+                             x_scale, y_ref, S, wrench_n, use_com, params, settings[1],
+                             int(settings[2]), settings[4], rest, out)
         steps = it
     status = finish_output(out, lengths_hat, segment(blob, _EA), settings[7], loss, it, steps,
                            settings[5], settings[6])
@@ -403,14 +414,15 @@ def _ufknn_message(blob, lengths_hat, wrench, has_wrench):
 
 
 @njit(cache=True, fastmath=_FAST)
-def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, norm, wrench_n, use_com,
-             params, loss_threshold, max_iterations, step_tolerance, lam, work, out):
+def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale, y_ref, S,
+             wrench_n, use_com, params, loss_threshold, max_iterations, step_tolerance, lam, work,
+             out):
     """Gauss-Newton / LM in weight space (module docstring), for one message.
 
     Reads the current weights W_in^T, B_in, V_in (left unchanged) and writes
-    the trained ones into W^T, B, V (W is stored transposed, (n, h), so that
-    every loop over hidden nodes is contiguous). ``norm`` rows are x_ref,
-    x_scale, y_ref, S; the input is x = [lengths_hat, wrench_in]. ``work``:
+    the trained ones into W^T, B, V (flat; W is stored transposed, (n, h), so
+    that every loop over hidden nodes is contiguous). The input is
+    x = [lengths_hat, wrench_in], the output y = y_ref + S V sigma. ``work``:
     scratch (:func:`_workspace_size`); y (n,) and the residuals (n,) go to
     ``out[:2n]``. Returns (iterations, loss, damping to start the next
     message with, accepted steps; 0: the buffers were not written).
@@ -424,8 +436,7 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, norm, wrench_n
     triangle (both symmetric); the sigmoid is vectorized.
     """
     h = B_in.size
-    n = norm.shape[1]
-    y_ref, S = norm[2], norm[3]
+    n = S.size
     z = work[0:h]
     sig = work[h:2 * h]
     z_new = work[2 * h:3 * h]
@@ -434,10 +445,10 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, norm, wrench_n
     q = work[5 * h:6 * h]
     scratch = work[6 * h:7 * h]
     o = 8 * h
-    Vd = work[o:o + n * h].reshape((n, h))
+    Vd = work[o:o + n * h]
     o += n * h
     Jy = work[o:o + n * n].reshape((n, n))
-    K = work[o + n * n:o + 2 * n * n].reshape((n, n))
+    K = work[o + n * n:o + 2 * n * n]
     A = work[o + 2 * n * n:o + 3 * n * n].reshape((n, n))
     M = work[o + 3 * n * n:o + 4 * n * n].reshape((n, n))
     o += 4 * n * n
@@ -449,7 +460,7 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, norm, wrench_n
     JK_row = work[o + 5 * n:o + 6 * n]
     y = out[:n]
     r = out[n:2 * n]
-    xx1 = _normalized_input(lengths_hat, wrench_in, norm, xn)
+    xx1 = _normalized_input(lengths_hat, wrench_in, x_ref, x_scale, xn)
     _hidden(WT_in, B_in, xn, z)
     _sigmoid_vector(z, sig, scratch)
     _output(V_in, sig, y_ref, S, y)
@@ -466,30 +477,38 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, norm, wrench_n
             dsig[j] = sig[j] * (1.0 - sig[j])
             sig2 += sig[j] * sig[j]
         for k in range(n):
+            vd = Vd[k * h:(k + 1) * h]
+            v = Vc[k * h:(k + 1) * h]
             for j in range(h):
-                Vd[k, j] = Vc[k, j] * dsig[j]
+                vd[j] = v[j] * dsig[j]
         for k in range(n):
+            vk = Vd[k * h:(k + 1) * h]
             for l in range(k + 1):
                 acc = 0.0
+                vl = Vd[l * h:(l + 1) * h]
                 for j in range(h):
-                    acc += Vd[k, j] * Vd[l, j]
+                    acc += vk[j] * vl[j]
                 val = S[k] * S[l] * xx1 * acc
                 if k == l:
                     val += S[k] * S[k] * sig2
-                K[k, l] = val
-                K[l, k] = val
+                K[k * n + l] = val
+                K[l * n + k] = val
         # A = Jy K Jy^T, row by row, lower triangle mirrored
         trace = 0.0
         for k in range(n):
+            jk = Jy[k]
             for l in range(n):
-                acc = 0.0
-                for p in range(n):
-                    acc += Jy[k, p] * K[p, l]
-                JK_row[l] = acc
+                JK_row[l] = 0.0
+            for p in range(n):          # row k of Jy K: contiguous rows of K
+                c = jk[p]
+                kp = K[p * n:(p + 1) * n]
+                for l in range(n):
+                    JK_row[l] += c * kp[l]
             for l in range(k + 1):
                 acc = 0.0
+                jl = Jy[l]
                 for p in range(n):
-                    acc += JK_row[p] * Jy[l, p]
+                    acc += JK_row[p] * jl[p]
                 A[k, l] = acc
                 A[l, k] = acc
             trace += A[k, k]
@@ -514,8 +533,9 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, norm, wrench_n
                 q[j] = 0.0
             for k in range(n):
                 ek = e[k]
+                v = Vc[k * h:(k + 1) * h]
                 for j in range(h):
-                    q[j] += Vc[k, j] * ek
+                    q[j] += v[j] * ek
             for j in range(h):
                 q[j] *= dsig[j]
                 z_new[j] = z[j] - q[j] * xx1
@@ -539,14 +559,18 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, norm, wrench_n
         # commit the step: W -= q x_n^T, B -= q, V -= e sigma^T (read current, write buffers)
         for i in range(n):
             xi = xn[i]
+            w_new = WT[i * h:(i + 1) * h]
+            w = WTc[i * h:(i + 1) * h]
             for j in range(h):
-                WT[i, j] = WTc[i, j] - xi * q[j]
+                w_new[j] = w[j] - xi * q[j]
         for j in range(h):
             B[j] = Bc[j] - q[j]
         for k in range(n):
             ek = e[k]
+            v_new = V[k * h:(k + 1) * h]
+            v = Vc[k * h:(k + 1) * h]
             for j in range(h):
-                V[k, j] = Vc[k, j] - ek * sig[j]
+                v_new[j] = v[j] - ek * sig[j]
         WTc, Bc, Vc = WT, B, V
         steps += 1
         small = True
@@ -565,18 +589,17 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, norm, wrench_n
 
 
 @njit(cache=True, fastmath=_FAST)
-def _sgd_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, norm, wrench_n, use_com,
-              params, loss_threshold, max_iterations, alpha, work, out):
+def _sgd_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale, y_ref, S,
+              wrench_n, use_com, params, loss_threshold, max_iterations, alpha, work, out):
     """The paper's gradient-descent update, eqs. (15)-(17), on the buffers W^T, B, V.
 
     Arguments as :func:`_lm_core`. Returns (iterations, loss).
     """
     h = B_in.size
-    n = norm.shape[1]
-    WT[:, :] = WT_in
+    n = S.size
+    WT[:] = WT_in
     B[:] = B_in
-    V[:, :] = V_in
-    y_ref, S = norm[2], norm[3]
+    V[:] = V_in
     sig = work[0:h]
     q = work[h:2 * h]
     scratch = work[2 * h:3 * h]
@@ -587,7 +610,7 @@ def _sgd_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, norm, wrench_
     e = work[o + n:o + 2 * n]
     y = out[:n]
     r = out[n:2 * n]
-    _normalized_input(lengths_hat, wrench_in, norm, xn)
+    _normalized_input(lengths_hat, wrench_in, x_ref, x_scale, xn)
     it = 0
     while True:
         _hidden(WT, B, xn, sig)
@@ -607,17 +630,20 @@ def _sgd_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, norm, wrench_
             q[j] = 0.0
         for k in range(n):
             ek = e[k]
+            v = V[k * h:(k + 1) * h]
             for j in range(h):
-                q[j] += V[k, j] * ek
+                q[j] += v[j] * ek
         for j in range(h):
             q[j] *= sig[j] * (1.0 - sig[j])
         for k in range(n):                        # eq. (16)
             ek = alpha * e[k]
+            v = V[k * h:(k + 1) * h]
             for j in range(h):
-                V[k, j] -= ek * sig[j]
+                v[j] -= ek * sig[j]
         for j in range(h):                        # eq. (17)
             B[j] -= alpha * q[j]
         for i in range(n):                        # eq. (15)
             xi = alpha * xn[i]
+            w = WT[i * h:(i + 1) * h]
             for j in range(h):
-                WT[i, j] -= xi * q[j]
+                w[j] -= xi * q[j]
