@@ -498,17 +498,24 @@ class FusedSolver(Solver):
     """
     A solver whose whole per-message work is one compiled call.
 
-    Subclasses implement ``_entry(lengths, wrench, has_wrench)``: check the
-    input, solve, update the warm start, write :attr:`out` and return the
-    status code (:func:`finish_output`), all in compiled code.
+    Subclasses set ``_kernel``, a compiled ``(blob, lengths, wrench,
+    has_wrench) -> status`` that checks the input, solves, updates the warm
+    start, writes :attr:`out` and returns the status code
+    (:func:`finish_output`), all in compiled code; ``_blob``, its packed
+    arrays (:class:`PackedArrays`); and ``_ready``, whether a warm start is
+    set.
     """
 
     def __init__(self, model: KinetostaticModel, accept_loss: float = DEFAULT_ACCEPT_LOSS):
         super().__init__(model, accept_loss)
         self._no_wrench = np.zeros(6)
 
-    def _entry(self, lengths, wrench, has_wrench) -> int:  # pragma: no cover
-        raise NotImplementedError
+    @property
+    def initialized(self) -> bool:
+        return self._ready
+
+    def _entry(self, lengths, wrench, has_wrench) -> int:
+        return self._kernel(self._blob, lengths, wrench, has_wrench)
 
     def _invalid(self) -> int:
         """Mark :attr:`out` as an invalid input found in Python (shape, not values)."""
@@ -522,16 +529,19 @@ class FusedSolver(Solver):
         if wrench is None:
             if lengths.ndim != 1:
                 return self._invalid()
-            return self._entry(lengths, self._no_wrench, False)
+            return self._kernel(self._blob, lengths, self._no_wrench, False)
         w = np.ascontiguousarray(wrench, dtype=float)
         if lengths.ndim != 1 or w.ndim != 1:
             return self._invalid()
-        return self._entry(lengths, w, True)
+        return self._kernel(self._blob, lengths, w, True)
 
     def solve_into(self, undeformed_lengths, wrench=None) -> int:
-        if not self.initialized:
+        if not self._ready:
             raise RuntimeError('solver not initialized: call initialize() or use cold_start()')
-        return self._fused(np.ascontiguousarray(undeformed_lengths, dtype=float), wrench)
+        la = np.ascontiguousarray(undeformed_lengths, dtype=float)
+        if wrench is None and la.ndim == 1:     # the common case: one compiled call
+            return self._kernel(self._blob, la, self._no_wrench, False)
+        return self._fused(la, wrench)
 
     def solve(self, undeformed_lengths, wrench=None) -> FKResult:
         if not self.initialized:

@@ -228,8 +228,9 @@ class NewtonSolver(FusedSolver):
         packed = PackedArrays([(8,), (2, 6), (model.num_cables,), model.params.shape, (n,),
                                (6 + newton_workspace(n).size,), (output_size(model.num_cables),)])
         self._blob = packed.blob
+        self._kernel = _newton_message
         settings, consts, ea, params, self._y, _, out = packed.views
-        self._has_state = False
+        self._ready = False
         super().__init__(model, accept_loss)
         self.max_iterations = int(max_iterations)
         self.loss_tolerance = float(loss_tolerance)
@@ -244,41 +245,39 @@ class NewtonSolver(FusedSolver):
     # the base class's warm start (pose, tensions) as views of the compiled state buffer
     @property
     def _pose(self):
-        return self._y[:6] if self._has_state else None
+        return self._y[:6] if self._ready else None
 
     @_pose.setter
     def _pose(self, value):
         if value is None:
-            self._has_state = False
+            self._ready = False
         else:
             self._y[:6] = value
-            self._has_state = True
+            self._ready = True
 
     @property
     def _tensions(self):
-        return self._y[6:] if self._has_state else None
+        return self._y[6:] if self._ready else None
 
     @_tensions.setter
     def _tensions(self, value):
         if value is None:
-            self._has_state = False
+            self._ready = False
         else:
             self._y[6:] = value
 
     def get_state(self):
-        return (None, None) if not self._has_state else (self._y[:6].copy(), self._y[6:].copy())
+        return (None, None) if not self._ready else (self._y[:6].copy(), self._y[6:].copy())
 
     def set_state(self, state) -> None:
         pose, tensions = state
         if pose is None:
-            self._has_state = False
+            self._ready = False
         else:
             self._y[:6] = pose
             self._y[6:] = tensions
-            self._has_state = True
+            self._ready = True
 
-    def _entry(self, lengths, wrench, has_wrench) -> int:
-        return _newton_message(self._blob, lengths, wrench, has_wrench)
 
 
 class LeastSquaresSolver(Solver):

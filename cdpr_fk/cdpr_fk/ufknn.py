@@ -95,7 +95,7 @@ class UFKNN(FusedSolver):
         if int(hidden_nodes) < 1:
             raise ValueError(f"hidden_nodes must be >= 1, got {hidden_nodes}")
         threshold = _DEFAULT_THRESHOLD[optimizer] if loss_threshold is None else float(loss_threshold)
-        self._has_net = False
+        self._ready = False
         super().__init__(model, accept_loss=max(threshold, accept_loss))
         self.name = "ufknn" if optimizer == "lm" else "ufknn_sgd"
         self.hidden_nodes = h = int(hidden_nodes)
@@ -117,6 +117,10 @@ class UFKNN(FusedSolver):
                                (2,), (set_size,), (set_size,), (_workspace_size(n, h),),
                                (output_size(m),)])
         self._blob = packed.blob
+        # one compiled call per message (Algorithm 1's loop): it reads the current weights and
+        # trains the spare set, which becomes the current one only if the result is acceptable,
+        # so a bad message never poisons the warm start (and nothing is copied in Python)
+        self._kernel = _ufknn_message
         (settings, consts, ea, params, self._x_ref, x_scale, self._y_ref, y_scale, self._state,
          set0, set1, _, out) = packed.views
         self._sets = (set0, set1)
@@ -135,10 +139,6 @@ class UFKNN(FusedSolver):
 
     # ----------------------------------------------------------- state
     @property
-    def initialized(self) -> bool:
-        return self._has_net
-
-    @property
     def _lam(self) -> float:
         """Damping the next ``lm`` message starts with."""
         return float(self._state[1])
@@ -151,7 +151,7 @@ class UFKNN(FusedSolver):
 
     def get_state(self):
         """(W (h, n), B (h,), V (m+6, h), x_ref, y_ref), copies; None before initialize."""
-        if not self._has_net:
+        if not self._ready:
             return None
         WT, B, V = self._weights()
         return (WT.T.copy(), B.copy(), V.copy(), self._x_ref.copy(), self._y_ref.copy())
@@ -161,7 +161,7 @@ class UFKNN(FusedSolver):
 
     def _set_net(self, net) -> None:
         if net is None:
-            self._has_net = False
+            self._ready = False
             return
         W, B, V, x_ref, y_ref = net
         WT_c, B_c, V_c = self._weights()
@@ -170,7 +170,7 @@ class UFKNN(FusedSolver):
         V_c[:] = V
         self._x_ref[:] = x_ref
         self._y_ref[:] = y_ref
-        self._has_net = True
+        self._ready = True
 
     def _wrench_input(self, wrench) -> np.ndarray:
         """The wrench part of the network input: the weight at zero orientation if None."""
@@ -210,16 +210,6 @@ class UFKNN(FusedSolver):
         _ufknn_predict(self._blob, np.ascontiguousarray(undeformed_lengths, dtype=float),
                        np.ascontiguousarray(self._wrench_input(wrench), dtype=float), y)
         return y
-
-    def _entry(self, lengths, wrench, has_wrench) -> int:
-        """Train on this message until the loss threshold (Algorithm 1's loop).
-
-        One compiled call (:func:`_ufknn_message`): it reads the current
-        weights and trains the spare set, which becomes the current one only
-        if the result is acceptable, so a bad message never poisons the warm
-        start (and nothing is copied in Python per message).
-        """
-        return _ufknn_message(self._blob, lengths, wrench, has_wrench)
 
 
 # Reassociation lets the compiler vectorize the reductions over hidden nodes
@@ -414,6 +404,47 @@ def _ufknn_message(blob, lengths_hat, wrench, has_wrench):
 
 
 @njit(cache=True, fastmath=_FAST)
+def _gram_lower(X, n, h, G):
+    """
+    G = X X^T for X (n, h) flat row-major, into G (n n,) flat, symmetric.
+
+    Two rows against two rows per pass (each row read half as often as one
+    dot product at a time): this is the O(h n^2) part of an LM iteration.
+    """
+    for k in range(0, n - 1, 2):
+        a0 = X[k * h:(k + 1) * h]
+        a1 = X[(k + 1) * h:(k + 2) * h]
+        for l in range(0, k + 1, 2):
+            b0 = X[l * h:(l + 1) * h]
+            b1 = X[(l + 1) * h:(l + 2) * h]
+            s00 = 0.0
+            s01 = 0.0
+            s10 = 0.0
+            s11 = 0.0
+            for j in range(h):
+                s00 += a0[j] * b0[j]
+                s01 += a0[j] * b1[j]
+                s10 += a1[j] * b0[j]
+                s11 += a1[j] * b1[j]
+            G[k * n + l] = s00
+            G[k * n + l + 1] = s01
+            G[(k + 1) * n + l] = s10
+            G[(k + 1) * n + l + 1] = s11
+    if n % 2 == 1:                      # last row of an odd n
+        k = n - 1
+        a = X[k * h:(k + 1) * h]
+        for l in range(n):
+            b = X[l * h:(l + 1) * h]
+            acc = 0.0
+            for j in range(h):
+                acc += a[j] * b[j]
+            G[k * n + l] = acc
+    for k in range(n):                  # mirror the lower triangle
+        for l in range(k):
+            G[l * n + k] = G[k * n + l]
+
+
+@njit(cache=True, fastmath=_FAST)
 def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale, y_ref, S,
              wrench_n, use_com, params, loss_threshold, max_iterations, step_tolerance, lam, work,
              out):
@@ -481,14 +512,10 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale
             v = Vc[k * h:(k + 1) * h]
             for j in range(h):
                 vd[j] = v[j] * dsig[j]
+        _gram_lower(Vd, n, h, K)        # K = Vd Vd^T (n, n), flat, both triangles
         for k in range(n):
-            vk = Vd[k * h:(k + 1) * h]
             for l in range(k + 1):
-                acc = 0.0
-                vl = Vd[l * h:(l + 1) * h]
-                for j in range(h):
-                    acc += vk[j] * vl[j]
-                val = S[k] * S[l] * xx1 * acc
+                val = S[k] * S[l] * xx1 * K[k * n + l]
                 if k == l:
                     val += S[k] * S[k] * sig2
                 K[k * n + l] = val
