@@ -112,7 +112,7 @@ def test_sgd_iterations_equal_the_paper_update_in_numpy(craft):
     assert all(np.array_equal(a, b) for a, b in zip(net.get_state(), before))
 
 
-@pytest.mark.parametrize('name', ['ufknn', 'newton'])
+@pytest.mark.parametrize('name', ['ufknn', 'newton', 'lsq'])
 def test_fused_entry_matches_solve_and_the_model(craft, name):
     """solve_into and solve in lockstep agree; residuals, elongated lengths and status
     agree with the model's numpy path and the FKResult built by make_result."""
@@ -140,7 +140,7 @@ def test_fused_entry_matches_solve_and_the_model(craft, name):
         np.testing.assert_allclose(fused.out_elongated, res.elongated_lengths, rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize('name', ['ufknn', 'newton'])
+@pytest.mark.parametrize('name', ['ufknn', 'newton', 'lsq'])
 def test_bad_input_names_the_cable_and_keeps_the_state(craft, name):
     mdl, truth = craft
     s = make_solver(name, mdl)
