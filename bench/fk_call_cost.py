@@ -10,7 +10,10 @@ repeat. Entries: ``<solver>`` is ``Solver.solve`` (an FKResult per call);
 ``<solver>.solve_into`` is the fused compiled entry the node uses (results
 into the solver's preallocated buffers).
 
-Run: ``.venv/bin/python bench/fk_call_cost.py [--repeats 5] [--waypoints 4000]``.
+``--breakdown`` adds the default ufknn's call overhead (input rejected by
+the compiled check) and its cost without an iteration (prediction and first
+model evaluation). Run:
+``.venv/bin/python bench/fk_call_cost.py [--repeats 5] [--waypoints 4000] [--breakdown]``.
 """
 import os
 
@@ -28,11 +31,14 @@ from cdpr_fk.simulation import densify, simulate_path, spiral_path  # noqa: E402
 from cdpr_fk.solvers import make_solver  # noqa: E402
 
 
-def _time_path(model, truth, kind, fused, count):
+def _time_path(model, truth, kind, fused, count, settings=None, bad_input=False):
     """Median seconds per waypoint of one solver over the first ``count`` waypoints."""
-    solver = make_solver(kind, model)
+    solver = make_solver(kind, model, **(settings or {}))
     solver.initialize(truth.poses[0], truth.tensions[0], truth.undeformed_lengths[0])
     lengths = truth.undeformed_lengths
+    if bad_input:                  # rejected by the compiled check: call overhead only
+        lengths = lengths.copy()
+        lengths[:, 0] = -1.0
     times = np.empty(count)
     clock = time.perf_counter
     if fused:
@@ -58,6 +64,8 @@ def main(argv=None):
     parser.add_argument('--repeats', type=int, default=5)
     parser.add_argument('--waypoints', type=int, default=4000,
                         help='waypoints of the dense path timed per entry and repeat')
+    parser.add_argument('--breakdown', action='store_true',
+                        help='also time the default ufknn without iterating and with bad input')
     args = parser.parse_args(argv)
     model = KinetostaticModel(load_robot(args.robot))
     path = densify(spiral_path(model, n=50), 1000.0, 0.25)
@@ -66,17 +74,26 @@ def main(argv=None):
     entries = [('ufknn', 'ufknn', False), ('ufknn.solve_into', 'ufknn', True),
                ('newton', 'newton', False), ('newton.solve_into', 'newton', True),
                ('scipy_lm', 'lsq', False)]
-    entries = [e for e in entries if not e[2] or hasattr(make_solver(e[1], model), 'solve_into')]
+    extra = {}
+    if args.breakdown:
+        # where the default ufknn's time goes: the call alone (input rejected in
+        # compiled code), the prediction and first model evaluation (a loss
+        # threshold of 1 stops before any iteration), and the whole solve
+        entries += [('ufknn.solve_into bad', 'ufknn', True),
+                    ('ufknn.solve_into 0 it', 'ufknn', True)]
+        extra = {'ufknn.solve_into bad': ({}, True),
+                 'ufknn.solve_into 0 it': ({'loss_threshold': 1.0}, False)}
     per_repeat = []
     for _ in range(args.repeats):
-        per_repeat.append({name: _time_path(model, truth, kind, fused, count)
+        per_repeat.append({name: _time_path(model, truth, kind, fused, count,
+                                            *extra.get(name, (None, False)))
                            for name, kind, fused in entries})
     print(f'{count} waypoints of the dense gravity path, {args.repeats} interleaved repeats')
-    print(f"{'entry':20s} {'median us':>10s} {'x scipy_lm':>11s}   per repeat (us)")
+    print(f"{'entry':24s} {'median us':>10s} {'x scipy_lm':>11s}   per repeat (us)")
     for name, _, _ in entries:
         us = [r[name] * 1e6 for r in per_repeat]
         ratio = [r['scipy_lm'] / r[name] for r in per_repeat]
-        print(f'{name:20s} {np.median(us):10.2f} {np.median(ratio):10.1f}x   '
+        print(f'{name:24s} {np.median(us):10.2f} {np.median(ratio):10.1f}x   '
               + ' '.join(f'{u:.2f}' for u in us))
 
 

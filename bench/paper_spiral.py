@@ -96,6 +96,23 @@ def run_solver(model, truth, name, max_seconds):
     return rows, np.array(storage), first
 
 
+FUSED = ("ufknn", "newton")   # solvers with a fused compiled entry (Solver.solve_into)
+
+
+def time_solve_into(model, truth, name):
+    """Median seconds of ``solve_into`` per waypoint of the dense gravity path (warm-started)."""
+    kind, settings = SOLVERS[name]
+    solver = make_solver(kind, model, **settings)
+    solver.initialize(truth.poses[0], truth.tensions[0], truth.undeformed_lengths[0])
+    entry, clock = solver.solve_into, time.perf_counter
+    times = np.empty(len(truth) - 1)
+    for k in range(1, len(truth)):
+        t0 = clock()
+        entry(truth.undeformed_lengths[k])
+        times[k - 1] = clock() - t0
+    return float(np.median(times))
+
+
 def summarize(rows, n_total):
     t = np.array([r[0] for r in rows])
     ten = np.stack([r[6] for r in rows])
@@ -196,13 +213,17 @@ def main(argv=None):
     # --repeats times with the solvers interleaved, and the ratio reported per
     # repeat and as the median of those.
     truth = simulate_path(model, paths["dense_1khz"], check_stability=False)
+    # "<solver>.solve_into": the same solves through the one compiled call per
+    # message that fk_node makes (results in preallocated buffers, no FKResult).
     repeats = []
     for _ in range(args.repeats):
         medians = {name: float(np.median([r[0] for r in run_solver(model, truth, name, args.max_seconds)[0]]))
                    for name in SOLVERS}
+        for name in FUSED:
+            medians[f"{name}.solve_into"] = time_solve_into(model, truth, name)
         repeats.append({n: medians["scipy_lm"] / medians[n] for n in medians})
     results["speedup_vs_scipy_lm_repeats"] = repeats
-    results["speedup_vs_scipy_lm"] = {n: float(np.median([r[n] for r in repeats])) for n in SOLVERS}
+    results["speedup_vs_scipy_lm"] = {n: float(np.median([r[n] for r in repeats])) for n in repeats[0]}
     # cold start (no initial pose) on the 50 spiral poses
     truth = simulate_path(model, waypoints)
     times, errors = [], []
@@ -230,7 +251,10 @@ def markdown(results) -> str:
             lines.append(f"| {name} | {s['waypoints_solved']}/{s['waypoints_total']} | "
                          + " | ".join(f"{s[c]:.3g}" for c in cols) + " |")
     lines.append("\n## Speed-up over scipy_lm (dense 1 kHz path, gravity)\n")
-    lines.append("Ratio of median solve times, median over interleaved repeats (each repeat in brackets).\n")
+    lines.append("Ratio of median solve times, median over interleaved repeats (each repeat in brackets). "
+                 "`<solver>` is `solve()` (an FKResult per waypoint); `<solver>.solve_into` is the same solve "
+                 "through the one compiled call per message that fk_node makes (results in preallocated "
+                 "buffers).\n")
     for n, v in results["speedup_vs_scipy_lm"].items():
         each = ", ".join(f"{r[n]:.1f}" for r in results["speedup_vs_scipy_lm_repeats"])
         lines.append(f"- {n}: {v:.1f}x ({each})")

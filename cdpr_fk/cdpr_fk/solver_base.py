@@ -544,12 +544,18 @@ class FusedSolver(Solver):
         return self._fused(la, wrench)
 
     def solve(self, undeformed_lengths, wrench=None) -> FKResult:
-        if not self.initialized:
+        if not self._ready:
             raise RuntimeError('solver not initialized: call initialize() or use cold_start()')
         started = time.perf_counter()
         la = np.ascontiguousarray(undeformed_lengths, dtype=float)
-        self._fused(la, wrench)
-        return self.result_from_output(la, wrench, time.perf_counter() - started)
+        if wrench is None and la.ndim == 1:
+            status = self._kernel(self._blob, la, self._no_wrench, False)
+        else:
+            status = self._fused(la, wrench)
+        if status == STATUS_INVALID_INPUT:
+            return self.result_from_output(la, wrench, time.perf_counter() - started)
+        return FKResult.from_output(self.model, self.out, la, self.name, self.accept_loss,
+                                    time.perf_counter() - started)
 
     def result_from_output(self, undeformed_lengths, wrench=None,
                            solve_time: float = 0.0) -> FKResult:
