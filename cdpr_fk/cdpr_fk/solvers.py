@@ -11,203 +11,55 @@ protocol); :func:`cold_start` finds the first one when no pose is known.
 """
 from __future__ import annotations
 
-import math
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import least_squares
 
 from numba import njit
 
-from .kinetostatics import KinetostaticModel, evaluate_kernel, solve_small
-
-#: Loss at or below which a solve counts as converged. Loss 1e-12 bounds the
-#: length residuals by r * 1e-6 = 0.4 um and the wrench residuals by
-#: 1e-6 m_E g / sqrt(mu) = 1e-5 N (CRAFT-like robot): two to three orders of
-#: magnitude below the 0.01 mm / 0.01 N accuracy targets.
-DEFAULT_ACCEPT_LOSS = 1e-12
-
-#: Largest cable strain t / (E_0 A_0) of an acceptable solution. Steel and
-#: polymer cables leave their linear elastic range well below 5 %.
-MAX_STRAIN = 0.05
+from .kinetostatics import KinetostaticModel, evaluate_kernel, solve_small_work
+# The shared base, re-exported: every public name stays importable from here.
+from .solver_base import (  # noqa: F401
+    DEFAULT_ACCEPT_LOSS, MAX_STRAIN, STATUS_NAMES, STATUS_OK, FKResult, FusedSolver, Solver,
+    _finite, _finite_taut_plausible, _positive_and_finite, finish_output, initial_tensions,
+    PackedArrays, invalid_input, make_result, message_input_ok, output_size, segment, segment2d)
+from .ufknn import UFKNN
 
 
-@dataclass(eq=False)
-class FKResult:
-    """Outcome of one forward geometrico-static solve (any solver).
-
-    Attributes
-    ----------
-    pose : array, shape (6,)
-        [x, y, z, phi, theta, psi] of P in the base frame, m and rad.
-    tensions : array, shape (m,)
-        Cable tensions, N.
-    iterations : int
-        Solver iterations (function evaluations for ``lsq``).
-    loss : float
-        Final loss, eq. (10).
-    converged : bool
-        loss at most the solver's threshold.
-    residuals : array, shape (m+6,)
-        The model's dimensionless residuals at the solution.
-    min_hessian_eigenvalue : float
-        Smallest eigenvalue of the energy Hessian (> 0: stable); nan if not computed.
-
-    Derived (properties): ``elongated_lengths`` (m,) m; ``length_residuals``
-    (m,) m = l_hat - xi(s, t); ``wrench_residuals`` (6,) N and N m = w_e - W t;
-    ``slack``, ``below_min``, ``above_max`` (m,) bool; ``max_strain``;
-    ``taut``, ``finite``, ``plausible``, ``status``. ``acceptable`` (converged,
-    finite, taut and plausible: the only results a node publishes) is computed
-    at construction.
-    """
-
-    pose: np.ndarray
-    tensions: np.ndarray
-    iterations: int
-    loss: float
-    converged: bool
-    residuals: np.ndarray
-    undeformed_lengths: np.ndarray = field(repr=False)
-    model: KinetostaticModel = field(repr=False)
-    solve_time: float = 0.0
-    solver: str = ""
-    message: str = ""
-    min_hessian_eigenvalue: float = float("nan")
-    acceptable: bool = field(init=False)
-
-    def __post_init__(self):
-        # Computed once, in compiled code: this is checked for every message at 1 kHz.
-        self.acceptable = bool(self.converged) and _finite_taut_plausible(
-            self.pose, self.tensions, self.model.axial_stiffness, MAX_STRAIN)
-
-    @property
-    def length_residuals(self) -> np.ndarray:
-        return self.residuals[:self.model.num_cables] * self.model.r
-
-    @property
-    def wrench_residuals(self) -> np.ndarray:
-        return self.model.split_residuals(self.residuals)[1]
-
-    @property
-    def elongated_lengths(self) -> np.ndarray:
-        """l_i(s) (eq. 7), from xi = l_hat - length residual and eq. 3 (no second IK)."""
-        with np.errstate(all="ignore"):
-            return ((self.undeformed_lengths - self.length_residuals)
-                    * (1.0 + self.tensions / self.model.axial_stiffness))
-
-    @property
-    def slack(self) -> np.ndarray:
-        return self.tensions < 0.0
-
-    @property
-    def below_min(self) -> np.ndarray:
-        return self.tensions < self.model.robot.tension_min
-
-    @property
-    def above_max(self) -> np.ndarray:
-        return self.tensions > self.model.robot.tension_max
-
-    @property
-    def max_strain(self) -> float:
-        with np.errstate(all="ignore"):
-            strain = float(np.max(self.tensions / self.model.axial_stiffness, initial=0.0))
-        return strain if np.isfinite(strain) else float("inf")
-
-    @property
-    def taut(self) -> bool:
-        """No cable is slack (every tension >= 0)."""
-        return bool(self.tensions.min(initial=0.0) >= 0.0) and not np.isnan(self.tensions).any()
-
-    @property
-    def finite(self) -> bool:
-        return bool(np.isfinite(self.pose).all() and np.isfinite(self.tensions).all())
-
-    @property
-    def plausible(self) -> bool:
-        """Cable strains t / (E_0 A_0) at most :data:`MAX_STRAIN`.
-
-        A converged solution may need cables stretched far beyond any real
-        cable's elastic range (e.g. lengths far too short for the frame); the
-        massless linear-elastic model means nothing there.
-        """
-        return self.max_strain <= MAX_STRAIN
-
-    @property
-    def status(self) -> str:
-        """One word for diagnostics: ok, invalid_input, non_finite, not_converged, slack or overstretched."""
-        if self.message.startswith("invalid input"):
-            return "invalid_input"
-        if not self.finite:
-            return "non_finite"
-        if not self.converged:
-            return "not_converged"
-        if not self.taut:
-            return "slack"
-        if not self.plausible:
-            return "overstretched"
-        return "ok"
+def newton_workspace(n: int) -> np.ndarray:
+    """Scratch memory of :func:`_newton_core` for n = m + 6 unknowns."""
+    return np.empty(6 * n * n + 6 * n)
 
 
 @njit(cache=True)
-def _finite_taut_plausible(pose, tensions, axial_stiffness, max_strain):
-    """Every pose and tension finite, every tension >= 0, every strain <= max_strain.
-
-    (A NaN fails every comparison, so it is caught by the tension tests.)
+def _newton_core(y0, lengths_hat, wrench_n, use_com, params, max_iterations, loss_tolerance,
+                 step_tolerance, damping, work, out):
     """
-    if tensions.size == 0:
-        return False
-    for k in range(pose.size):
-        if not math.isfinite(pose[k]):
-            return False
-    for i in range(tensions.size):
-        if not (tensions[i] >= 0.0 and tensions[i] <= max_strain * axial_stiffness[i]):
-            return False
-    return True
+    Damped Newton / LM (:func:`newton_solve`) from y0, allocation-free.
 
-
-def make_result(model: KinetostaticModel, pose, tensions, undeformed_lengths, wrench,
-                iterations: int, started: float, solver: str, accept_loss: float,
-                message: str = "", residuals: np.ndarray | None = None,
-                loss: float | None = None) -> FKResult:
-    """Assemble an :class:`FKResult` from a solution (residuals and loss computed if not given)."""
-    pose = np.asarray(pose, dtype=float)
-    tensions = np.asarray(tensions, dtype=float)
-    if residuals is None:
-        with np.errstate(all="ignore"):
-            residuals = model.residuals(pose, tensions, undeformed_lengths, wrench)
-    if loss is None:
-        loss = float(residuals @ residuals)
-    if loss != loss:      # NaN
-        loss = float("inf")
-    converged = loss <= accept_loss
-    if not message:
-        message = "converged" if converged else "loss above threshold"
-    return FKResult(pose=pose, tensions=tensions, iterations=int(iterations), loss=loss,
-                    converged=converged, residuals=residuals,
-                    undeformed_lengths=undeformed_lengths, model=model,
-                    solve_time=time.perf_counter() - started, solver=solver, message=message)
-
-
-def initial_tensions(model: KinetostaticModel, pose, wrench=None) -> np.ndarray:
-    """A tension guess at a pose: least-squares solution of W t = w_e, clipped to
-    the tension range (the equilibrium tensions when the pose is right)."""
-    W = model.wrench_matrix(pose)
-    w = model.gravity_wrench(pose) if wrench is None else np.asarray(wrench, float)
-    t = np.linalg.lstsq(W, model.normalized_wrench(w), rcond=None)[0]
-    return np.clip(t, model.robot.tension_min, model.robot.tension_max)
-
-
-@njit(cache=True)
-def _newton_kernel(y, lengths_hat, wrench_n, use_com, params, max_iterations, loss_tolerance,
-                   step_tolerance, damping):
-    n = y.size
-    r = np.empty(n)
-    J = np.empty((n, n))
-    r_new = np.empty(n)
-    J_new = np.empty((n, n))
-    step = np.zeros(n)
-    y_new = y.copy()
+    ``work``: :func:`newton_workspace`; y (n,) goes to ``out[:n]`` and the
+    residuals to ``out[n:2n]``. Returns the number of iterations.
+    """
+    n = y0.size
+    nn = n * n
+    y = out[:n]
+    r_out = out[n:2 * n]
+    J = work[0:nn].reshape((n, n))
+    J_new = work[nn:2 * nn].reshape((n, n))
+    JTJ = work[2 * nn:3 * nn].reshape((n, n))
+    A = work[3 * nn:4 * nn].reshape((n, n))
+    M = work[4 * nn:5 * nn].reshape((n, n))
+    o = 6 * nn
+    r = work[o:o + n]
+    r_new = work[o + n:o + 2 * n]
+    step = work[o + 2 * n:o + 3 * n]
+    y_new = work[o + 3 * n:o + 4 * n]
+    grad = work[o + 4 * n:o + 5 * n]
+    scaling = work[o + 5 * n:o + 6 * n]
+    y[:] = y0
+    y_new[:] = y0
+    step[:] = 0.0
     loss_new = np.inf
     evaluate_kernel(y[:6], y[6:], lengths_hat, wrench_n, use_com, params, True, r, J)
     loss = r @ r
@@ -217,26 +69,38 @@ def _newton_kernel(y, lengths_hat, wrench_n, use_com, params, max_iterations, lo
         it += 1
         accepted = False
         # the full Newton step J d = -r, unless J is singular
-        ok = solve_small(J, -r, step)
+        for k in range(n):
+            grad[k] = -r[k]
+        ok = solve_small_work(J, grad, step, M)
         if ok and np.all(np.isfinite(step)):
-            y_new = y + step
+            for k in range(n):
+                y_new[k] = y[k] + step[k]
             evaluate_kernel(y_new[:6], y_new[6:], lengths_hat, wrench_n, use_com, params, True,
                             r_new, J_new)
             loss_new = r_new @ r_new
             accepted = loss_new < loss
         if not accepted:
             # Levenberg-Marquardt with Marquardt scaling, adaptive damping
-            JTJ = J.T @ J
-            grad = J.T @ r
-            scaling = np.maximum(np.diag(JTJ).copy(), 1e-12)
+            for k in range(n):
+                acc = 0.0
+                for p in range(n):
+                    acc += J[p, k] * r[p]
+                grad[k] = -acc
+                for l in range(n):
+                    acc = 0.0
+                    for p in range(n):
+                        acc += J[p, k] * J[p, l]
+                    JTJ[k, l] = acc
+                scaling[k] = max(JTJ[k, k], 1e-12)
             for _ in range(30):
-                A = JTJ.copy()
+                A[:, :] = JTJ
                 for k in range(n):
                     A[k, k] += lam * scaling[k]
-                if not solve_small(A, -grad, step):
+                if not solve_small_work(A, grad, step, M):
                     lam *= 10.0
                     continue
-                y_new = y + step
+                for k in range(n):
+                    y_new[k] = y[k] + step[k]
                 evaluate_kernel(y_new[:6], y_new[6:], lengths_hat, wrench_n, use_com, params,
                                 True, r_new, J_new)
                 loss_new = r_new @ r_new
@@ -251,13 +115,77 @@ def _newton_kernel(y, lengths_hat, wrench_n, use_com, params, max_iterations, lo
         for k in range(n):
             if abs(step[k]) > step_tolerance * (1.0 + abs(y_new[k])):
                 small = False
-        y = y_new
-        r[:] = r_new
-        J[:, :] = J_new
+        y[:] = y_new
+        r, r_new = r_new, r
+        J, J_new = J_new, J
         loss = loss_new
         if small:
             break
-    return y, r, it
+    r_out[:] = r
+    return it
+
+
+@njit(cache=True)
+def _newton_kernel(y, lengths_hat, wrench_n, use_com, params, max_iterations, loss_tolerance,
+                   step_tolerance, damping):
+    n = y.size
+    out = np.empty(2 * n)
+    it = _newton_core(y, lengths_hat, wrench_n, use_com, params, max_iterations, loss_tolerance,
+                      step_tolerance, damping, np.empty(6 * n * n + 6 * n), out)
+    return out[:n].copy(), out[n:].copy(), it
+
+
+# segments of NewtonSolver's packed arrays
+_SETTINGS, _CONSTS, _EA, _PARAMS, _Y, _WORK, _OUT = range(7)
+
+
+@njit(cache=True)
+def _newton_message(blob, lengths_hat, wrench, has_wrench):
+    """
+    One message of :class:`NewtonSolver`, checks to results, in one compiled call.
+
+    ``blob`` (:class:`PackedArrays`) segments: settings [max_iterations,
+    loss_tolerance, step_tolerance, damping, accept_loss, max_strain, r,
+    use_com (gravity)]; constants (2, 6): the normalized gravity wrench
+    [f; tau / r] and the wrench normalization [1, 1, 1, 1/r, 1/r, 1/r]; the
+    axial stiffness (m,); the model's params; the warm start y (n,), replaced
+    by the solution when it is acceptable; scratch memory; the output
+    (:func:`output_size`). Returns the status code.
+    """
+    settings = segment(blob, _SETTINGS)
+    consts = segment2d(blob, _CONSTS)
+    axial_stiffness = segment(blob, _EA)
+    params = segment2d(blob, _PARAMS)
+    y_state = segment(blob, _Y)
+    work = segment(blob, _WORK)
+    out = segment(blob, _OUT)
+    m = y_state.size - 6
+    n = m + 6
+    if not message_input_ok(lengths_hat, wrench, has_wrench, m):
+        out[:] = np.nan
+        tail = 2 * n + m
+        out[tail] = np.inf
+        out[tail + 1] = 0.0
+        out[tail + 2] = 1.0
+        out[tail + 3] = 0.0
+        return 1
+    wrench_n = work[:6]
+    use_com = False
+    if has_wrench:
+        for k in range(6):
+            wrench_n[k] = wrench[k] * consts[1, k]
+    else:
+        wrench_n[:] = consts[0]
+        use_com = settings[7] != 0.0
+    it = _newton_core(y_state, lengths_hat, wrench_n, use_com, params, int(settings[0]),
+                      settings[1], settings[2], settings[3], work[6:], out)
+    residual = out[n:2 * n]
+    loss = residual @ residual
+    status = finish_output(out, lengths_hat, axial_stiffness, settings[6], loss, it, 0.0,
+                           settings[4], settings[5])
+    if status == 0:
+        y_state[:] = out[:n]
+    return status
 
 
 def newton_solve(model: KinetostaticModel, undeformed_lengths, wrench, pose0, tensions0,
@@ -285,133 +213,71 @@ def newton_solve(model: KinetostaticModel, undeformed_lengths, wrench, pose0, te
                           float(step_tolerance), float(damping))
 
 
-@njit(cache=True)
-def _positive_and_finite(values):
-    for v in values:
-        if not (v > 0.0 and v < math.inf):     # NaN fails both
-            return False
-    return True
+class NewtonSolver(FusedSolver):
+    """Damped Newton / LM (:func:`newton_solve`), warm-started from the last solution.
 
-
-@njit(cache=True)
-def _finite(values):
-    for v in values:
-        if not math.isfinite(v):
-            return False
-    return True
-
-
-def invalid_input(model: KinetostaticModel, undeformed_lengths: np.ndarray, wrench) -> str:
-    """Why an input cannot be solved ('' if it can): shape, NaN/inf, length <= 0."""
-    m = model.num_cables
-    if (undeformed_lengths.shape == (m,) and undeformed_lengths.dtype == np.float64
-            and _positive_and_finite(undeformed_lengths)
-            and (wrench is None or np.shape(wrench) == (6,)
-                 and _finite(np.ascontiguousarray(wrench, dtype=float)))):
-        return ""        # the common case, checked in compiled code
-    names = model.robot.cable_names
-    if undeformed_lengths.shape != (m,):
-        return f"expected {m} undeformed lengths, got shape {undeformed_lengths.shape}"
-    for i in np.flatnonzero(~np.isfinite(undeformed_lengths)):
-        return f"undeformed length of {names[i]} is {undeformed_lengths[i]}"
-    for i in np.flatnonzero(undeformed_lengths <= 0.0):
-        return f"undeformed length of {names[i]} is {undeformed_lengths[i]:.6g} m (must be > 0)"
-    if wrench is not None:
-        w = np.asarray(wrench, dtype=float)
-        if w.shape != (6,):
-            return f"expected a wrench of 6 values, got shape {w.shape}"
-        if not np.isfinite(w).all():
-            return f"wrench is not finite: {w.tolist()}"
-    return ""
-
-
-class Solver:
-    """Common interface of the warm-started solvers (see docs/core_api.md)."""
-
-    name = "solver"
-
-    def __init__(self, model: KinetostaticModel, accept_loss: float = DEFAULT_ACCEPT_LOSS):
-        self.model = model
-        self.accept_loss = float(accept_loss)
-        self._pose: np.ndarray | None = None
-        self._tensions: np.ndarray | None = None
-
-    @property
-    def initialized(self) -> bool:
-        return self._pose is not None
-
-    def get_state(self):
-        """Opaque snapshot of everything the next solve depends on."""
-        return (None if self._pose is None else self._pose.copy(),
-                None if self._tensions is None else self._tensions.copy())
-
-    def set_state(self, state) -> None:
-        pose, tensions = state
-        self._pose = None if pose is None else pose.copy()
-        self._tensions = None if tensions is None else tensions.copy()
-
-    def _remember(self, result: FKResult) -> None:
-        if result.acceptable:
-            self._pose = result.pose.copy()
-            self._tensions = result.tensions.copy()
-
-    def initialize(self, pose, tensions, undeformed_lengths, wrench=None) -> FKResult:
-        """Solve the first message from a known pose (and tensions, if known)."""
-        pose = np.asarray(pose, dtype=float)
-        if tensions is None:
-            tensions = initial_tensions(self.model, pose, wrench)
-        self._pose = pose.copy()
-        self._tensions = np.asarray(tensions, dtype=float).copy()
-        result = self.solve(undeformed_lengths, wrench)
-        if not result.acceptable:
-            self._pose = self._tensions = None
-        return result
-
-    def solve(self, undeformed_lengths, wrench=None) -> FKResult:
-        """Solve one message, warm-started from the last accepted solution.
-
-        Non-finite or non-positive lengths and non-finite wrenches are not
-        solved: the result says ``invalid input`` and the state is unchanged.
-        """
-        if not self.initialized:
-            raise RuntimeError("solver not initialized: call initialize() or use cold_start()")
-        started = time.perf_counter()
-        # contiguous float64: the one array type the compiled kernels are built for
-        la = np.ascontiguousarray(undeformed_lengths, dtype=float)
-        problem = invalid_input(self.model, la, wrench)
-        if problem:
-            m = self.model.num_cables
-            return FKResult(pose=np.full(6, np.nan), tensions=np.full(m, np.nan), iterations=0,
-                            loss=float("inf"), converged=False, residuals=np.full(m + 6, np.nan),
-                            undeformed_lengths=np.full(m, np.nan), model=self.model,
-                            solve_time=time.perf_counter() - started, solver=self.name,
-                            message=f"invalid input: {problem}")
-        return self._solve(la, wrench, started)
-
-    def _solve(self, undeformed_lengths, wrench, started) -> FKResult:  # pragma: no cover
-        raise NotImplementedError
-
-
-class NewtonSolver(Solver):
-    """Damped Newton / LM (:func:`newton_solve`), warm-started from the last solution."""
+    One compiled call per message (:func:`_newton_message`); the warm start
+    [pose, tensions] lives in one buffer that the compiled code updates.
+    """
 
     name = "newton"
 
     def __init__(self, model, accept_loss=DEFAULT_ACCEPT_LOSS, max_iterations: int = 100,
                  loss_tolerance: float = 1e-24, step_tolerance: float = 1e-13):
+        n = model.num_unknowns
+        packed = PackedArrays([(8,), (2, 6), (model.num_cables,), model.params.shape, (n,),
+                               (6 + newton_workspace(n).size,), (output_size(model.num_cables),)])
+        self._blob = packed.blob
+        self._kernel = _newton_message
+        settings, consts, ea, params, self._y, _, out = packed.views
+        self._ready = False
         super().__init__(model, accept_loss)
         self.max_iterations = int(max_iterations)
         self.loss_tolerance = float(loss_tolerance)
         self.step_tolerance = float(step_tolerance)
+        consts[:] = (model.wrench_input(None)[0], model.normalized_wrench(np.ones(6)))
+        ea[:] = model.axial_stiffness
+        params[:] = model.params
+        settings[:] = (self.max_iterations, self.loss_tolerance, self.step_tolerance, 1e-3,
+                       self.accept_loss, MAX_STRAIN, model.r, float(model.wrench_input(None)[1]))
+        self._use_output(out)
 
-    def _solve(self, undeformed_lengths, wrench, started) -> FKResult:
-        y, r, it = newton_solve(self.model, undeformed_lengths, wrench, self._pose,
-                                self._tensions, self.max_iterations, self.loss_tolerance,
-                                self.step_tolerance)
-        result = make_result(self.model, y[:6], y[6:], undeformed_lengths, wrench, it, started,
-                             self.name, self.accept_loss, residuals=r)
-        self._remember(result)
-        return result
+    # the base class's warm start (pose, tensions) as views of the compiled state buffer
+    @property
+    def _pose(self):
+        return self._y[:6] if self._ready else None
+
+    @_pose.setter
+    def _pose(self, value):
+        if value is None:
+            self._ready = False
+        else:
+            self._y[:6] = value
+            self._ready = True
+
+    @property
+    def _tensions(self):
+        return self._y[6:] if self._ready else None
+
+    @_tensions.setter
+    def _tensions(self, value):
+        if value is None:
+            self._ready = False
+        else:
+            self._y[6:] = value
+
+    def get_state(self):
+        return (None, None) if not self._ready else (self._y[:6].copy(), self._y[6:].copy())
+
+    def set_state(self, state) -> None:
+        pose, tensions = state
+        if pose is None:
+            self._ready = False
+        else:
+            self._y[:6] = pose
+            self._y[6:] = tensions
+            self._ready = True
+
 
 
 class LeastSquaresSolver(Solver):
@@ -460,7 +326,6 @@ def make_solver(name: str, model: KinetostaticModel, **settings) -> Solver:
     if name == "lsq":
         return LeastSquaresSolver(model, **settings)
     if name == "ufknn":
-        from .ufknn import UFKNN
         return UFKNN(model, **settings)
     raise ValueError(f"unknown solver {name!r} (expected ufknn, newton or lsq)")
 
@@ -563,7 +428,6 @@ def warm_up(model: KinetostaticModel | None = None) -> float:
     ``make kernels`` (run by ``make test``, ``demo`` and ``bench``) fills the cache. Returns seconds taken.
     """
     from .robot import load_robot, packaged_robot_path
-    from .ufknn import UFKNN
 
     started = time.perf_counter()
     if model is None:
