@@ -16,7 +16,9 @@ and the nodes call it:
 
 Conventions (INTERFACE.md): pose ``s = [x, y, z, phi, theta, psi]`` (m, rad),
 ``R = Rz(psi) Ry(theta) Rx(phi)``; ``u_i`` points from exit point A_i to
-anchor point B_i; the external wrench ``w_e = [f; tau]`` (N, N m) acts on the
+anchor point B_i, or, for a cable over a swivel pulley, from the point C_i
+where it leaves the pulley (length ``rho beta + |B_i - C_i|``, all of it
+stretching; WireX's ``doInverseKinematicsPulleyEx`` geometry); the external wrench ``w_e = [f; tau]`` (N, N m) acts on the
 platform at P, base frame, so that equilibrium reads ``W t = w_e`` with the
 torque rows of both sides divided by r. ``wrench=None`` everywhere means
 "gravity only", including the torque of a centre of mass away from P, which
@@ -85,6 +87,153 @@ def angular_velocity_map(angles: np.ndarray) -> np.ndarray:
     return np.array([[cp * ct, -sp, 0.0], [sp * ct, cp, 0.0], [-st, 0.0, 1.0]])
 
 
+#: Distance (m) from the swivel axis below which an anchor point makes the
+#: swivel angle undefined (WireX's threshold).
+PULLEY_AXIS_EPS = 1e-6
+
+
+@njit(cache=True)
+def _pulley_core(d, w, e1, rho):
+    """Swivel-pulley geometry of one cable from d = B_i - A_i (base frame).
+
+    The geometry of WireX's ``CKinematics::doInverseKinematicsPulleyEx``
+    (A. Pott). In the pulley plane (radial unit vector ``h`` from the swivel
+    axis toward B_i, axial unit ``w``) the pulley centre is M = A_i + rho h,
+    the cable arrives at A_i along ``w``, wraps by ``beta`` and leaves at
+    C_i = A_i + rho (1 - cos beta) h + rho sin beta w along
+    u_i = sin beta h + cos beta w. With (dx, dz) = (|d_h| - rho, d . w) the
+    vector M -> B_i: beta = (angle of M -> B_i from w toward h) + asin(rho / |MB|),
+    free length lf = sqrt(|MB|^2 - rho^2). This is WireX's
+    acos(lf/|MB|) + acos(dz/|MB|) wherever dx >= 0; for dx < 0 (B_i nearer
+    the axis than M) WireX's acos folds the angle into [0, pi], ours stays
+    continuous (and exceeds pi below the pulley).
+
+    Returns (bad, beta, lf, kappa, h0, h1, h2, cos_beta, sin_beta):
+    ``bad`` if B_i is within 2 rho of M or within PULLEY_AXIS_EPS of the
+    axis (the values are then finite but clamped); kappa = rho (1 - cos beta)
+    / |d_h| is the rate at which C_i turns with B_i about the axis.
+    """
+    dz = d[0] * w[0] + d[1] * w[1] + d[2] * w[2]
+    h0 = d[0] - dz * w[0]
+    h1 = d[1] - dz * w[1]
+    h2 = d[2] - dz * w[2]
+    bxy = math.sqrt(h0 * h0 + h1 * h1 + h2 * h2)
+    bad = False
+    if bxy < PULLEY_AXIS_EPS:
+        bad = True
+        if bxy > 0.0:
+            h0, h1, h2 = h0 / bxy, h1 / bxy, h2 / bxy
+        else:
+            h0, h1, h2 = e1[0], e1[1], e1[2]
+        radial = PULLEY_AXIS_EPS
+    else:
+        h0, h1, h2 = h0 / bxy, h1 / bxy, h2 / bxy
+        radial = bxy
+    dx = bxy - rho
+    bm = math.sqrt(dx * dx + dz * dz)
+    if bm < 2.0 * rho:
+        bad = True
+        if bm > 0.0:
+            dx, dz = dx * (2.0 * rho / bm), dz * (2.0 * rho / bm)
+        else:
+            dx, dz = 2.0 * rho, 0.0
+        bm = 2.0 * rho
+    bm2 = bm * bm
+    lf = math.sqrt(bm2 - rho * rho)
+    # Angle of M -> B_i from w toward h, in [-pi/2, 3 pi/2): past pi when B_i is
+    # below and between the axis and M (its cut, dx < 0 = dz, is inside the pulley).
+    beta = 0.5 * math.pi - math.atan2(dz, dx) + math.atan2(rho, lf)
+    cos_b = (dz * lf - dx * rho) / bm2
+    sin_b = (dx * lf + dz * rho) / bm2
+    kappa = rho * (1.0 - cos_b) / radial
+    return bad, beta, lf, kappa, h0, h1, h2, cos_b, sin_b
+
+
+@njit(cache=True)
+def _pulley_geometry(d, w, e1, rho, u, nv):
+    """Pulley cable from d = B_i - A_i: u_i into ``u`` (may be ``d``), plane normal into ``nv``.
+
+    Returns (bad, full length rho beta + lf, free length lf, kappa); see
+    :func:`_pulley_core`.
+    """
+    bad, beta, lf, kappa, h0, h1, h2, cos_b, sin_b = _pulley_core(d, w, e1, rho)
+    u[0] = sin_b * h0 + cos_b * w[0]
+    u[1] = sin_b * h1 + cos_b * w[1]
+    u[2] = sin_b * h2 + cos_b * w[2]
+    nv[0] = w[1] * h2 - w[2] * h1          # n = w x h
+    nv[1] = w[2] * h0 - w[0] * h2
+    nv[2] = w[0] * h1 - w[1] * h0
+    return bad, rho * beta + lf, lf, kappa
+
+
+@njit(cache=True)
+def pulley_states(d, params, out):
+    """Pulley geometry of every cable for d = B_i - A_i (m, 3), into ``out`` (m, 12).
+
+    Row i: [C_i - A_i (3), u_i (3), full length, free length, beta, kappa,
+    degenerate (0/1), 0]; straight cables (rho = 0) get C_i = A_i.
+    Returns the 1-based index of the first degenerate cable, 0 if none.
+    """
+    first = 0
+    u = np.empty(3)
+    nv = np.empty(3)
+    for i in range(d.shape[0]):
+        rho = params[i, 8]
+        if rho > 0.0:
+            w = params[i, 9:12]
+            bad, beta, lf, kappa, h0, h1, h2, cos_b, sin_b = _pulley_core(d[i], w, params[i, 12:15],
+                                                                          rho)
+            bad2, full, lf, kappa = _pulley_geometry(d[i], w, params[i, 12:15], rho, u, nv)
+            out[i, 0] = rho * (1.0 - cos_b) * h0 + rho * sin_b * w[0]
+            out[i, 1] = rho * (1.0 - cos_b) * h1 + rho * sin_b * w[1]
+            out[i, 2] = rho * (1.0 - cos_b) * h2 + rho * sin_b * w[2]
+            out[i, 3:6] = u
+            out[i, 6] = full
+            out[i, 7] = lf
+            out[i, 8] = beta
+            out[i, 9] = kappa
+            out[i, 10] = 1.0 if bad else 0.0
+            if bad and first == 0:
+                first = i + 1
+        else:
+            length = math.sqrt(d[i, 0] ** 2 + d[i, 1] ** 2 + d[i, 2] ** 2)
+            out[i, 0:3] = 0.0
+            out[i, 3:6] = d[i] / length
+            out[i, 6] = length
+            out[i, 7] = length
+            out[i, 8:11] = 0.0
+        out[i, 11] = 0.0
+    return first
+
+
+@njit(cache=True)
+def first_degenerate_pulley(pose, params):
+    """1-based index of the first cable whose pulley geometry is degenerate at ``pose``, 0 if none.
+
+    Degenerate: B_i within 2 rho_i of the pulley centre or within
+    :data:`PULLEY_AXIS_EPS` of the swivel axis (see :func:`_pulley_core`).
+    """
+    m = params.shape[0] - 1
+    phi, theta, psi = pose[3], pose[4], pose[5]
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    r00, r01, r02 = cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf
+    r10, r11, r12 = sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf
+    r20, r21, r22 = -st, ct * sf, ct * cf
+    d = np.empty(3)
+    for i in range(m):
+        rho = params[i, 8]
+        if rho > 0.0:
+            b0, b1, b2 = params[i, 3], params[i, 4], params[i, 5]
+            d[0] = pose[0] + r00 * b0 + r01 * b1 + r02 * b2 - params[i, 0]
+            d[1] = pose[1] + r10 * b0 + r11 * b1 + r12 * b2 - params[i, 1]
+            d[2] = pose[2] + r20 * b0 + r21 * b1 + r22 * b2 - params[i, 2]
+            if _pulley_core(d, params[i, 9:12], params[i, 12:15], rho)[0]:
+                return i + 1
+    return 0
+
+
 @njit(cache=True)
 def evaluate_kernel(pose, t, lengths_hat, wrench_n, use_com, params, want_jacobian, res, J):
     """Residuals (m+6,) into ``res`` and, if ``want_jacobian``, their Jacobian into J.
@@ -92,9 +241,19 @@ def evaluate_kernel(pose, t, lengths_hat, wrench_n, use_com, params, want_jacobi
     Compiled (numba) because it runs several times per message at 1 kHz; the
     loop over cables is compiled code. ``params`` is
     :attr:`KinetostaticModel.params` (one array, so that calls stay cheap:
-    rows 0..m-1 hold [a_i, b_i, |b_i|^2, E A_i], row m holds
-    [r, sqrt(mu) / (m_E g), centre of mass, gravity force]); ``wrench_n`` is [f; tau / r];
+    rows 0..m-1 hold [a_i (0:3), b_i (3:6), |b_i|^2 (6), E A_i (7), rho_i (8),
+    swivel axis w_i (9:12), unit e1_i normal to w_i (12:15)], rho_i = 0 for a
+    straight cable; row m holds [r, sqrt(mu) / (m_E g), centre of mass,
+    gravity force] in columns 0:8); ``wrench_n`` is [f; tau / r];
     ``use_com`` adds the pose-dependent torque of gravity at the centre of mass.
+
+    With a pulley the length is rho beta + lf (arc plus free part) and u_i
+    points from the leave point C_i to B_i (:func:`_pulley_core`); since
+    dL_i/dB_i = u_i, the length rows keep their form, and du_i/dB_i =
+    (I - u u^T - kappa n n^T) / lf adds the swivel of C_i to the wrench rows.
+
+    Returns the 1-based index of the first cable with degenerate pulley
+    geometry (values then finite but clamped), 0 if none.
 
     Derivatives are taken with respect to p and to the angular velocity omega
     (delta (R b_i) = omega x R b_i), then mapped to Euler-angle rates by E, so
@@ -115,7 +274,7 @@ def evaluate_kernel(pose, t, lengths_hat, wrench_n, use_com, params, want_jacobi
     cp, sp = math.cos(psi), math.sin(psi)
     # One allocation for every small temporary (a dozen np.empty/zeros calls
     # cost more than the arithmetic for m = 4); views below.
-    work = np.zeros(9 * 9 + 7 * 3)
+    work = np.zeros(9 * 9 + 9 * 3)
     R = work[0:9].reshape((3, 3))
     R[0, 0] = cp * ct
     R[0, 1] = cp * st * sf - sp * cf
@@ -141,6 +300,8 @@ def evaluate_kernel(pose, t, lengths_hat, wrench_n, use_com, params, want_jacobi
     mo = work[93:96]
     we3 = work[96:99]
     cm = work[99:102]
+    nv = work[102:105]
+    qv = work[105:108]
     E[0, 0] = cp * ct
     E[1, 0] = sp * ct
     E[2, 0] = -st
@@ -149,12 +310,23 @@ def evaluate_kernel(pose, t, lengths_hat, wrench_n, use_com, params, want_jacobi
     E[2, 2] = 1.0
     if want_jacobian:
         J[:, :] = 0.0
+    degenerate = 0
     for i in range(m):
         for k in range(3):
             rb[k] = R[k, 0] * b[i, 0] + R[k, 1] * b[i, 1] + R[k, 2] * b[i, 2]
             u[k] = pose[k] + rb[k] - a[i, k]
-        length = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])       # eq. 7
-        u /= length
+        rho = params[i, 8]
+        if rho > 0.0:
+            # Swivel pulley (WireX's doInverseKinematicsPulleyEx): u holds B_i - A_i.
+            bad, length, free, kappa = _pulley_geometry(u, params[i, 9:12], params[i, 12:15],
+                                                        rho, u, nv)
+            if bad and degenerate == 0:
+                degenerate = i + 1
+        else:
+            length = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])   # eq. 7
+            u /= length
+            free = length
+            kappa = 0.0
         mo[0] = rb[1] * u[2] - rb[2] * u[1]                                  # (R b_i) x u_i
         mo[1] = rb[2] * u[0] - rb[0] * u[2]
         mo[2] = rb[0] * u[1] - rb[1] * u[0]
@@ -164,7 +336,7 @@ def evaluate_kernel(pose, t, lengths_hat, wrench_n, use_com, params, want_jacobi
             force[k] += t[i] * u[k]
             torque[k] += t[i] * mo[k]
         if want_jacobian:
-            tl = t[i] / length
+            tl = t[i] / free
             inv_sr = 1.0 / (stretch * r)
             ub = u[0] * rb[0] + u[1] * rb[1] + u[2] * rb[2]
             for k in range(3):
@@ -194,6 +366,19 @@ def evaluate_kernel(pose, t, lengths_hat, wrench_n, use_com, params, want_jacobi
             dM_dp[1, 2] -= tl * rb[0]
             dM_dp[2, 0] -= tl * rb[1]
             dM_dp[2, 1] += tl * rb[0]
+            if kappa != 0.0:
+                # The leave point C_i moves with the swivel angle: du_i/dB_i gains
+                # -kappa n n^T / free (n: pulley-plane normal); q = (R b_i) x n.
+                tk = tl * kappa
+                qv[0] = rb[1] * nv[2] - rb[2] * nv[1]
+                qv[1] = rb[2] * nv[0] - rb[0] * nv[2]
+                qv[2] = rb[0] * nv[1] - rb[1] * nv[0]
+                for k in range(3):
+                    for j in range(3):
+                        dF_dp[k, j] -= tk * nv[k] * nv[j]
+                        dF_dw[k, j] -= tk * nv[k] * qv[j]
+                        dM_dp[k, j] -= tk * qv[k] * nv[j]
+                        dM_dw[k, j] -= tk * qv[k] * qv[j]
             J[i, 6 + i] = length * inv_sr / (ea[i] * stretch)
     we3[:] = wrench_n[3:6]
     if use_com:
@@ -226,6 +411,7 @@ def evaluate_kernel(pose, t, lengths_hat, wrench_n, use_com, params, want_jacobi
                 J[m + k, 3 + j] = -ws * dFE[k, j]
                 J[m + 3 + k, j] = -ws / r * dM_dp[k, j]
                 J[m + 3 + k, 3 + j] = ws / r * dTE[k, j]
+    return degenerate
 
 
 @njit(cache=True)
@@ -267,6 +453,16 @@ def solve_small(A, b, x):
     return True
 
 
+def _swivel_frames(axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit vectors e1 (normal to each axis, from the base x or y axis) and e2 = w x e1, (m, 3)."""
+    e1 = np.empty_like(axes)
+    for i, w in enumerate(axes):
+        ref = np.array([1.0, 0.0, 0.0]) if abs(w[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        v = ref - (ref @ w) * w
+        e1[i] = v / np.linalg.norm(v)
+    return e1, np.cross(axes, e1)
+
+
 class KinetostaticModel:
     """Kinetostatics of one robot, vectorized over its m cables.
 
@@ -296,12 +492,23 @@ class KinetostaticModel:
         self._wrench_norm = np.array([1.0, 1.0, 1.0, 1.0 / self.r, 1.0 / self.r, 1.0 / self.r])
         self._gravity_normalized = np.concatenate([self.gravity_force, np.zeros(3)])
         self._anchor_sq = np.sum(self.anchor_points**2, axis=1)    # |b_i|^2, (m,)
+        #: Swivel pulleys: radius rho_i (m,) m (0 = straight cable), unit axis
+        #: w_i and an orthonormal swivel frame e1_i, e2_i = w_i x e1_i (m, 3), base frame;
+        #: the swivel angle gamma_i is measured from e1_i about w_i.
+        self.pulley_radius = np.asarray(robot.pulley_radius, dtype=float)
+        self.pulley_axis = np.asarray(robot.pulley_axis, dtype=float)
+        self.has_pulleys = bool(np.any(self.pulley_radius > 0.0))
+        self._pulley_rows = np.flatnonzero(self.pulley_radius > 0.0)
+        self.pulley_e1, self.pulley_e2 = _swivel_frames(self.pulley_axis)
         #: Arrays the compiled kernels need, in :func:`evaluate_kernel`'s order.
-        params = np.zeros((self.num_cables + 1, 8))
+        params = np.zeros((self.num_cables + 1, 15))
         params[:-1, 0:3] = self.exit_points
         params[:-1, 3:6] = self.anchor_points
         params[:-1, 6] = self._anchor_sq
         params[:-1, 7] = self.axial_stiffness
+        params[:-1, 8] = self.pulley_radius
+        params[:-1, 9:12] = self.pulley_axis
+        params[:-1, 12:15] = self.pulley_e1
         params[-1, :2] = self.r, self.wrench_scale
         params[-1, 2:5] = self.center_of_mass
         params[-1, 5:8] = self.gravity_force
@@ -334,16 +541,72 @@ class KinetostaticModel:
         rb : array, shape (m, 3)
             R b_i, base frame.
         u : array, shape (m, 3)
-            Unit vectors from A_i to B_i.
+            Unit vectors from C_i to B_i (C_i = A_i without pulley), base frame.
         lengths : array, shape (m,)
-            Elongated lengths l_i.
+            Elongated lengths l_i, m (with a pulley: rho beta + |B_i - C_i|).
         """
         pose = np.asarray(pose, dtype=float)
         R = rotation_matrix(pose[3:6])
         rb = self.anchor_points @ R.T
         v = pose[:3] + rb - self.exit_points
         lengths = np.sqrt(np.einsum("ij,ij->i", v, v))
-        return R, rb, v / lengths[:, None], lengths
+        u = v / lengths[:, None]
+        if self.has_pulleys:
+            state = self._pulley_state(v)
+            rows = self._pulley_rows
+            u[rows] = state[rows, 3:6]
+            lengths[rows] = state[rows, 6]
+        return R, rb, u, lengths
+
+    def _pulley_state(self, v):
+        state = np.empty((self.num_cables, 12))
+        pulley_states(np.ascontiguousarray(v), self.params, state)
+        return state
+
+    def pulley_geometry(self, pose: np.ndarray) -> dict:
+        """Where and how each cable runs over its swivel pulley at a pose.
+
+        Returns a dict of arrays: ``leave_points`` (m, 3) C_i, base frame, m
+        (= A_i for a straight cable); ``directions`` (m, 3) unit u_i from C_i
+        to B_i; ``lengths`` (m,) full elongated length rho beta + lf, m;
+        ``free_lengths`` (m,) |B_i - C_i|, m; ``wrap_angles`` (m,) beta, rad;
+        ``swivel_angles`` (m,) gamma (about w_i from e1_i), rad; ``degenerate``
+        (m,) bool. Straight cables get beta = gamma = 0.
+        """
+        pose = np.asarray(pose, dtype=float)
+        R = rotation_matrix(pose[3:6])
+        v = pose[:3] + self.anchor_points @ R.T - self.exit_points
+        state = self._pulley_state(v)
+        gamma = np.arctan2(np.einsum("ij,ij->i", v, self.pulley_e2),
+                           np.einsum("ij,ij->i", v, self.pulley_e1))
+        gamma[self.pulley_radius == 0.0] = 0.0
+        return {"leave_points": self.exit_points + state[:, 0:3], "directions": state[:, 3:6],
+                "lengths": state[:, 6], "free_lengths": state[:, 7],
+                "wrap_angles": state[:, 8], "swivel_angles": gamma,
+                "degenerate": state[:, 10] != 0.0}
+
+    def cable_leave_points(self, pose: np.ndarray) -> np.ndarray:
+        """C_i, where each cable leaves its pulley toward B_i, base frame, m, shape (m, 3).
+
+        = A_i (the exit point) for a cable without pulley.
+        """
+        if not self.has_pulleys:
+            return self.exit_points.copy()
+        return self.pulley_geometry(pose)["leave_points"]
+
+    def degenerate_cables(self, pose: np.ndarray) -> list[int]:
+        """Indices of the cables whose pulley geometry is degenerate at ``pose`` (B_i within
+        2 rho_i of the pulley centre, or on the swivel axis); empty without pulleys."""
+        if not self.has_pulleys:
+            return []
+        return [int(i) for i in np.flatnonzero(self.pulley_geometry(pose)["degenerate"])]
+
+    def first_degenerate_cable(self, pose: np.ndarray) -> int:
+        """Index of the first cable with degenerate pulley geometry at ``pose``, -1 if none
+        (compiled; cheap enough for every message)."""
+        if not self.has_pulleys:
+            return -1
+        return first_degenerate_pulley(np.ascontiguousarray(pose, dtype=float), self.params) - 1
 
     def elongated_lengths(self, pose: np.ndarray) -> np.ndarray:
         """Inverse kinematics, eq. (7): elongated cable lengths l_i, m, shape (m,)."""

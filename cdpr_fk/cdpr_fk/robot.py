@@ -23,7 +23,8 @@ _ROBOT_KEYS = {"name", "base_frame", "platform_frame"}
 _PLATFORM_KEYS = {"mass", "center_of_mass", "characteristic_length"}
 _CABLE_PROPERTY_KEYS = {"elastic_modulus", "diameter", "tension_min", "tension_max"}
 _CABLE_KEYS = {"name", "joint", "exit_point", "anchor_point", "length_offset",
-               "length_per_unit"} | _CABLE_PROPERTY_KEYS
+               "length_per_unit", "pulley"} | _CABLE_PROPERTY_KEYS
+_PULLEY_KEYS = {"radius", "axis"}
 
 
 class RobotFileError(ValueError):
@@ -48,6 +49,13 @@ class Robot:
         Encoder model: undeformed length = length_offset + length_per_unit * position.
     characteristic_length : float
         r (m) homogenizing torques and the loss (eq. 5, eq. 10).
+    pulley_radius : array, shape (m,)
+        Swivel-pulley radius rho_i, m (axle to cable centreline); 0 = no
+        pulley, the cable runs straight from its exit point.
+    pulley_axis : array, shape (m, 3)
+        Unit swivel axis of each pulley, base frame, pointing the way the
+        cable travels when it reaches the exit point from the winch
+        ([0, 0, 1] where there is no pulley; unused there).
     """
 
     name: str
@@ -66,12 +74,31 @@ class Robot:
     length_offset: np.ndarray
     length_per_unit: np.ndarray
     characteristic_length: float
+    pulley_radius: np.ndarray = None
+    pulley_axis: np.ndarray = None
     gravity: float = GRAVITY
     source: str = field(default="<memory>")
+
+    def __post_init__(self):
+        # Robots built in code without pulleys: straight cables.
+        m = len(self.cable_names)
+        if self.pulley_radius is None:
+            radius = np.zeros(m)
+            radius.setflags(write=False)
+            object.__setattr__(self, "pulley_radius", radius)
+        if self.pulley_axis is None:
+            axis = np.tile([0.0, 0.0, 1.0], (m, 1))
+            axis.setflags(write=False)
+            object.__setattr__(self, "pulley_axis", axis)
 
     @property
     def num_cables(self) -> int:
         return len(self.cable_names)
+
+    @property
+    def has_pulleys(self) -> bool:
+        """True if any cable runs over a swivel pulley (radius > 0)."""
+        return bool(np.any(self.pulley_radius > 0.0))
 
     @property
     def axial_stiffness(self) -> np.ndarray:
@@ -93,7 +120,8 @@ class Robot:
 
 
 def packaged_robot_path(name: str = "craft_like_4c") -> Path:
-    """Path of a robot file shipped with the package (``craft_like_4c``, ``asymmetric_3c``)."""
+    """Path of a robot file shipped with the package (``craft_like_4c``, ``asymmetric_3c``,
+    ``craft_8c``, ``craft_like_4c_pulley``, ``mixed_pulley_4c``)."""
     path = _ROBOTS_DIR / f"{name}.yaml"
     if not path.is_file():
         available = sorted(p.stem for p in _ROBOTS_DIR.glob("*.yaml"))
@@ -182,7 +210,7 @@ def robot_from_dict(data: Any, source: str = "<memory>") -> Robot:
         if k in shared:
             number(shared[k], f"cable_properties.{k}")
 
-    names, joints, exits, anchors = [], [], [], []
+    names, joints, exits, anchors, radii, axes = [], [], [], [], [], []
     props = {k: [] for k in ("elastic_modulus", "diameter", "tension_min", "tension_max",
                              "length_offset", "length_per_unit")}
     for i, cable in enumerate(cables):
@@ -193,6 +221,20 @@ def robot_from_dict(data: Any, source: str = "<memory>") -> Robot:
         joints.append(text(required(cable, "joint", prefix), f"{prefix}.joint"))
         exits.append(vector3(required(cable, "exit_point", prefix), f"{prefix}.exit_point"))
         anchors.append(vector3(required(cable, "anchor_point", prefix), f"{prefix}.anchor_point"))
+        radius, axis = 0.0, np.array([0.0, 0.0, 1.0])
+        if "pulley" in cable:
+            key = f"{prefix}.pulley"
+            pulley = mapping(cable["pulley"], key, _PULLEY_KEYS)
+            radius = number(required(pulley, "radius", key), f"{key}.radius")
+            if radius < 0.0:
+                raise fail(f"{key}.radius", f"must be >= 0, got {radius}")
+            axis = vector3(required(pulley, "axis", key), f"{key}.axis")
+            norm = float(np.linalg.norm(axis))
+            if not norm > 1e-12:
+                raise fail(f"{key}.axis", "must be a non-zero vector")
+            axis = axis / norm
+        radii.append(radius)
+        axes.append(axis)
         for k in ("elastic_modulus", "diameter", "tension_min", "tension_max"):
             if k in cable:
                 value = cable[k]
@@ -241,4 +283,5 @@ def robot_from_dict(data: Any, source: str = "<memory>") -> Robot:
                  tension_min=arr(props["tension_min"]), tension_max=arr(props["tension_max"]),
                  length_offset=arr(props["length_offset"]),
                  length_per_unit=arr(props["length_per_unit"]),
-                 characteristic_length=r, source=source)
+                 characteristic_length=r, pulley_radius=arr(radii), pulley_axis=arr(axes),
+                 source=source)

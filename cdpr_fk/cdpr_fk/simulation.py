@@ -34,6 +34,21 @@ class InfeasiblePose(ValueError):
     """No taut equilibrium exists at a prescribed pose."""
 
 
+class DegeneratePulley(InfeasiblePose):
+    """At a pose some anchor point is within 2 rho of its pulley centre or on its swivel axis."""
+
+
+def check_pulley_geometry(model: KinetostaticModel, pose) -> None:
+    """Raise :class:`DegeneratePulley` naming the cable(s) if the pulley geometry at
+    ``pose`` (6,) is degenerate; nothing for straight cables."""
+    bad = model.degenerate_cables(pose)
+    if bad:
+        names = ", ".join(model.robot.cable_names[i] for i in bad)
+        raise DegeneratePulley(
+            f"pose {np.round(pose, 4).tolist()}: degenerate pulley geometry for cable(s) {names} "
+            "(anchor point within 2 pulley radii of the pulley centre, or on the swivel axis)")
+
+
 @dataclass
 class SimulatedPath:
     """Ground truth along a path of N samples.
@@ -94,11 +109,14 @@ def gravity_equilibrium(model: KinetostaticModel, pose_guess, tensions_guess=Non
 
     Raises
     ------
+    DegeneratePulley
+        If the pulley geometry at ``pose_guess`` is degenerate (names the cable).
     InfeasiblePose
         If Newton's method does not converge, or converges to negative tensions.
     """
     m = model.num_cables
     pose = np.array(pose_guess, dtype=float)
+    check_pulley_geometry(model, pose)
     fixed = prescribed_coordinates(m)
     free = [k for k in range(6) if k not in fixed]
     if m >= 6:
@@ -210,6 +228,8 @@ def simulate_path(model: KinetostaticModel, waypoints: np.ndarray, protocol: str
             wrenches[k] = model.wrench_matrix(poses[k]) @ tensions / model._wrench_norm
     else:
         raise ValueError(f"unknown protocol {protocol!r} (expected gravity or fixed_tension)")
+    for k in range(n):
+        check_pulley_geometry(model, poses[k])
     elongated = np.stack([model.elongated_lengths(p) for p in poses])
     undeformed = elongated / (1.0 + ten / model.axial_stiffness)
     robot = model.robot

@@ -75,11 +75,19 @@ class FKResult:
     message: str = ""
     min_hessian_eigenvalue: float = float("nan")
     acceptable: bool = field(init=False)
+    #: Index of the first cable whose pulley geometry is degenerate at ``pose``, -1 if none.
+    degenerate_cable: int = field(init=False)
 
     def __post_init__(self):
         # Computed once, in compiled code: this is checked for every message at 1 kHz.
         self.acceptable = bool(self.converged) and _finite_taut_plausible(
             self.pose, self.tensions, self.model.axial_stiffness, MAX_STRAIN)
+        # A pose whose anchor point is inside or on the axis of a pulley: the model
+        # clamps there, so such a "solution" is not one (status degenerate_pulley).
+        self.degenerate_cable = (self.model.first_degenerate_cable(self.pose)
+                                 if self.model.has_pulleys and self.finite else -1)
+        if self.degenerate_cable >= 0:
+            self.acceptable = False
 
     @property
     def length_residuals(self) -> np.ndarray:
@@ -135,11 +143,14 @@ class FKResult:
 
     @property
     def status(self) -> str:
-        """One word for diagnostics: ok, invalid_input, non_finite, not_converged, slack or overstretched."""
+        """One word for diagnostics: ok, invalid_input, non_finite, degenerate_pulley,
+        not_converged, slack or overstretched."""
         if self.message.startswith("invalid input"):
             return "invalid_input"
         if not self.finite:
             return "non_finite"
+        if self.degenerate_cable >= 0:
+            return "degenerate_pulley"
         if not self.converged:
             return "not_converged"
         if not self.taut:

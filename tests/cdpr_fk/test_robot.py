@@ -24,7 +24,8 @@ def write(tmp_path, data):
     return path
 
 
-@pytest.mark.parametrize("name,m", [("craft_like_4c", 4), ("asymmetric_3c", 3), ("craft_8c", 8)])
+@pytest.mark.parametrize("name,m", [("craft_like_4c", 4), ("asymmetric_3c", 3), ("craft_8c", 8),
+                                    ("craft_like_4c_pulley", 4), ("mixed_pulley_4c", 4)])
 def test_packaged_robots_load(name, m):
     robot = load_robot(packaged_robot_path(name))
     assert robot.num_cables == m
@@ -58,7 +59,8 @@ def _good_dict():
 @pytest.mark.parametrize("mutate,expected", [
     (lambda d: d.__setitem__("extra", 1), "extra: unknown key"),
     (lambda d: d["platform"].__setitem__("colour", "red"), "platform.colour: unknown key"),
-    (lambda d: d["cables"][0].__setitem__("pulley", 1), "cables[0].pulley: unknown key"),
+    (lambda d: d["cables"][0].__setitem__("sheave", 1), "cables[0].sheave: unknown key"),
+    (lambda d: d["cables"][0].__setitem__("pulley", 1), "cables[0] (c1).pulley: must be a mapping"),
     (lambda d: d.pop("platform"), "platform: missing required key"),
     (lambda d: d["platform"].pop("mass"), "platform.mass: missing required key"),
     (lambda d: d["cables"][1].pop("exit_point"), "cables[1] (c2).exit_point: missing required key"),
