@@ -317,3 +317,29 @@ def test_unknown_executor_is_one_error_line():
     lines = [ln for ln in out.splitlines() if ln.strip()]
     assert proc.returncode != 0 and len(lines) == 1, out
     assert 'parameter executor' in lines[0] and 'lean' in lines[0]
+
+
+def test_pulley_robot_round_trip_over_topics():
+    """Swivel-pulley robot: poses within 0.01 mm and elongated full lengths over the topics."""
+    robot = load_robot(packaged_robot_path('craft_like_4c_pulley'))
+    model = KinetostaticModel(robot)
+    path = simulate_path(model, spiral_path(model, n=12))
+    assert path.valid.all() and robot.has_pulleys
+    with ros_environment() as env, ros_client() as (node, spin):
+        proc = start_node('fk_node', NS_ARGS + ['-p', f'robot_description:={robot.source}'],
+                          env=env)
+        try:
+            c = Client(node, spin)
+            c.wait_matched(proc)
+            for k in range(len(path)):
+                stamp = 3_000_000_000 + k * 1_000_000
+                out = c.send(joint_state(robot.joint_names,
+                                         positions_of(robot, path.undeformed_lengths[k]), stamp),
+                             True)
+                _check_output(out, k, robot, path, stamp)
+            c.wait_status('messages out', str(len(path)))
+            assert c.latest_status()['messages rejected'] == '0'
+        finally:
+            rc, out = stop_node(proc)
+    assert rc == 0, out
+    assert 'Traceback' not in out
