@@ -49,15 +49,24 @@ def proc_stats(pid: int) -> tuple[float, float]:
     return cpu, rss_kib / 1024.0
 
 
-def make_messages(rate_hz: float, count: int, speed: float):
+def robot_path(name_or_path: str) -> str:
+    """A packaged robot name (e.g. craft_like_4c_pulley) or a robot file path -> the path."""
+    from cdpr_fk.robot import packaged_robot_path
+
+    if name_or_path.endswith((".yaml", ".yml")) or Path(name_or_path).exists():
+        return name_or_path
+    return str(packaged_robot_path(name_or_path))
+
+
+def make_messages(rate_hz: float, count: int, speed: float, robot_name: str = "craft_like_4c"):
     """JointState messages of the spiral sampled at ``rate_hz`` (looped to ``count``)."""
     from sensor_msgs.msg import JointState
 
     from cdpr_fk.kinetostatics import KinetostaticModel
-    from cdpr_fk.robot import load_robot, packaged_robot_path
+    from cdpr_fk.robot import load_robot
     from cdpr_fk.simulation import densify, simulate_path, spiral_path
 
-    robot = load_robot(packaged_robot_path("craft_like_4c"))
+    robot = load_robot(robot_path(robot_name))
     model = KinetostaticModel(robot)
     wps = densify(spiral_path(model), rate_hz, speed)
     n = min(len(wps), count)
@@ -150,7 +159,9 @@ def run_rate(rate_hz: float, seconds: float, args, extra_params=(), echo=False) 
     from sensor_msgs.msg import JointState
 
     count = int(rate_hz * seconds)
-    msgs = make_messages(rate_hz, count, args.speed)
+    msgs = make_messages(rate_hz, count, args.speed, args.robot)
+    if args.robot != "craft_like_4c":
+        extra_params = ("-p", f"robot_description:={robot_path(args.robot)}", *extra_params)
     received_file = Path(tempfile.mkstemp(suffix=".json")[1])
     with ros_environment() as env:
         if args.transport != "UDPv4":
@@ -246,6 +257,9 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rates", type=float, nargs="+", default=[100.0, 500.0, 1000.0])
     parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--robot", default="craft_like_4c",
+                        help="packaged robot name or robot file (default craft_like_4c); "
+                             "e.g. craft_like_4c_pulley")
     parser.add_argument("--speed", type=float, default=0.25)
     parser.add_argument("--soak-messages", type=int, default=100_000)
     parser.add_argument("--sgd-rates", type=float, nargs="*", default=[100.0, 1000.0])
@@ -276,7 +290,7 @@ def main(argv=None):
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results = {"machine": f"{platform.processor() or platform.machine()}; {os.cpu_count()} cores",
-               "transport": args.transport, "pinned": bool(args.pin),
+               "transport": args.transport, "pinned": bool(args.pin), "robot": args.robot,
                "command": "python bench/node_rate.py " + " ".join(argv if argv is not None else sys.argv[1:]),
                "ufknn_lm": [], "ufknn_sgd_paper": [], "soak": None, "rclpy_echo_baseline": baseline,
                "ufknn_lm_rclpy_executor": None}

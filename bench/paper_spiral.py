@@ -147,9 +147,42 @@ def figures(case, model, truth, per_solver, out):
         plt.close(fig)
 
 
+def model_evaluation_cost(repeats: int = 20000) -> dict:
+    """Median cost (us) of one compiled model evaluation with Jacobian, straight vs pulley.
+
+    The CRAFT-like robot without and with its swivel pulleys, at the centre of
+    the spiral, interleaved in blocks so that a busy neighbour slows both alike.
+    """
+    from cdpr_fk.kinetostatics import evaluate_kernel
+
+    out = {}
+    setups = {}
+    for name in ("craft_like_4c", "craft_like_4c_pulley"):
+        model = KinetostaticModel(load_robot(packaged_robot_path(name)))
+        pose = spiral_path(model, n=3)[1]
+        t = np.full(model.num_cables, 20.0)
+        la = model.undeformed_lengths(pose, t)
+        wrench_n, use_com = model.wrench_input(None)
+        m = model.num_cables
+        res, jac = np.empty(m + 6), np.empty((m + 6, m + 6))
+        args = (pose, t, la, wrench_n, use_com, model.params, True, res, jac)
+        evaluate_kernel(*args)
+        setups[name] = args
+        out[name] = []
+    for _ in range(10):
+        for name, args in setups.items():
+            t0 = time.perf_counter()
+            for _ in range(repeats // 10):
+                evaluate_kernel(*args)
+            out[name].append((time.perf_counter() - t0) / (repeats // 10) * 1e6)
+    return {"straight_us": float(np.median(out["craft_like_4c"])),
+            "pulley_us": float(np.median(out["craft_like_4c_pulley"]))}
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--robot", default=str(packaged_robot_path("craft_like_4c")))
+    parser.add_argument("--robot", default=str(packaged_robot_path("craft_like_4c")),
+                        help="robot file or packaged robot name (e.g. craft_like_4c_pulley)")
     parser.add_argument("--speed", type=float, default=0.25, help="m/s along the dense path")
     parser.add_argument("--rate", type=float, default=1000.0, help="Hz of the dense path")
     parser.add_argument("--max-seconds", type=float, default=120.0,
@@ -158,6 +191,8 @@ def main(argv=None):
                         help="timing repeats of the dense gravity path for the speed-up")
     parser.add_argument("--out", default=str(RESULTS))
     args = parser.parse_args(argv)
+    if not args.robot.endswith((".yaml", ".yml")) and not Path(args.robot).exists():
+        args.robot = str(packaged_robot_path(args.robot))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     model = KinetostaticModel(load_robot(args.robot))
@@ -167,7 +202,9 @@ def main(argv=None):
                "command": "python bench/paper_spiral.py " + " ".join(argv if argv is not None else sys.argv[1:]),
                "robot": Path(args.robot).name, "dense_path": {"rate_hz": args.rate, "speed_m_s": args.speed,
                                                                "waypoints": len(paths["dense_1khz"])},
-               "solvers": {}, "cases": {}, "model_storage": {}}
+               "solvers": {}, "cases": {}, "model_storage": {},
+               "model_evaluation_us": model_evaluation_cost()}
+    print("model evaluation (residuals + Jacobian), us:", results["model_evaluation_us"], flush=True)
     for path_name, wps in paths.items():
         for protocol in ("gravity", "fixed_tension"):
             case = f"{path_name}/{protocol}"
@@ -229,6 +266,11 @@ def markdown(results) -> str:
         for name, s in solvers.items():
             lines.append(f"| {name} | {s['waypoints_solved']}/{s['waypoints_total']} | "
                          + " | ".join(f"{s[c]:.3g}" for c in cols) + " |")
+    if "model_evaluation_us" in results:
+        ev = results["model_evaluation_us"]
+        lines.append(f"\nRobot: {results['robot']}. One compiled model evaluation (residuals and "
+                     f"Jacobian, python call included): straight CRAFT-like {ev['straight_us']:.2f} us, "
+                     f"with pulleys {ev['pulley_us']:.2f} us.\n")
     lines.append("\n## Speed-up over scipy_lm (dense 1 kHz path, gravity)\n")
     lines.append("Ratio of median solve times, median over interleaved repeats (each repeat in brackets).\n")
     for n, v in results["speedup_vs_scipy_lm"].items():
