@@ -26,16 +26,17 @@ pytestmark = pytest.mark.ros
 RECORDINGS = REPO_ROOT / 'recordings'
 
 
-def _pipeline(bag, report_dir, rate=1.0):
+def _pipeline(bag, report_dir, rate=1.0, robot_name='craft_like_4c'):
     with mcap_io.McapReader(bag) as r:
         expected = {c.topic: c.message_count for c in r.channels()}['/laser_tracker/pose']
-    robot = str(packaged_robot_path())
+    robot = str(packaged_robot_path(robot_name))
     with ros_environment() as env:
         # One BLAS thread per process: with OpenBLAS's default thread pool, three busy
         # processes on a 2-core machine made fk_node's first (cold-start) solve take
         # 10-15 s instead of ~0.5 s, and its input queue overflowed meanwhile.
         env = dict(env, OPENBLAS_NUM_THREADS='1', OMP_NUM_THREADS='1')
-        fk = start_node('fk_node', ['--ros-args', '-r', '__ns:=/cdpr'], env=env)
+        fk = start_node('fk_node', ['--ros-args', '-r', '__ns:=/cdpr',
+                                    '-p', f'robot_description:={robot}'], env=env)
         cmp_ = start_node('compare_node', [
             '--ros-args', '-r', '__ns:=/cdpr', '-p', f'report_dir:={report_dir}',
             '-p', f'robot_description:={robot}', '-p', f'expected_samples:={expected}',
@@ -58,8 +59,13 @@ def _pipeline(bag, report_dir, rate=1.0):
     return expected, json.loads((report_dir / 'summary.json').read_text())
 
 
-def test_noise_free_spiral(tmp_path):
-    n, s = _pipeline(RECORDINGS / 'craft_like_4c_spiral.mcap', tmp_path, rate=2.0)
+@pytest.mark.parametrize('robot_name', ['craft_like_4c', 'craft_like_4c_pulley'])
+def test_noise_free_spiral(tmp_path, robot_name):
+    # craft_like_4c_pulley: swivel pulleys in the recording, fk_node (cold start) and
+    # compare_node's cable-length error
+    bag = RECORDINGS / ('craft_like_4c_spiral.mcap' if robot_name == 'craft_like_4c'
+                        else 'craft_like_4c_pulley_spiral.mcap')
+    n, s = _pipeline(bag, tmp_path, rate=2.0, robot_name=robot_name)
     assert n == 50 and s['samples'] == 50
     assert s['unmatched_fk'] == 0 and s['unmatched_ground_truth'] == 0
     assert s['position_error_mm']['max'] < 0.05
