@@ -167,16 +167,46 @@ def model_evaluation_cost(repeats: int = 20000) -> dict:
         res, jac = np.empty(m + 6), np.empty((m + 6, m + 6))
         args = (pose, t, la, wrench_n, use_com, model.params, True, res, jac)
         evaluate_kernel(*args)
+        _evaluate_many(10, *args)
         setups[name] = args
         out[name] = []
+    inner = {name: [] for name in setups}
     for _ in range(10):
         for name, args in setups.items():
             t0 = time.perf_counter()
             for _ in range(repeats // 10):
                 evaluate_kernel(*args)
             out[name].append((time.perf_counter() - t0) / (repeats // 10) * 1e6)
+            t0 = time.perf_counter()
+            _evaluate_many(repeats, *args)
+            inner[name].append((time.perf_counter() - t0) / repeats * 1e6)
     return {"straight_us": float(np.median(out["craft_like_4c"])),
-            "pulley_us": float(np.median(out["craft_like_4c_pulley"]))}
+            "pulley_us": float(np.median(out["craft_like_4c_pulley"])),
+            "straight_compiled_loop_us": float(np.median(inner["craft_like_4c"])),
+            "pulley_compiled_loop_us": float(np.median(inner["craft_like_4c_pulley"]))}
+
+
+def _evaluate_many(n, *args):
+    """``n`` model evaluations from compiled code (no Python call per evaluation)."""
+    global _EVALUATE_MANY
+    if _EVALUATE_MANY is None:
+        from numba import njit
+
+        from cdpr_fk.kinetostatics import evaluate_kernel
+
+        @njit(cache=False)
+        def loop(n, pose, t, la, wrench_n, use_com, params, want_jacobian, res, jac):
+            total = 0
+            for _ in range(n):
+                total += evaluate_kernel(pose, t, la, wrench_n, use_com, params, want_jacobian,
+                                         res, jac)
+            return total
+
+        _EVALUATE_MANY = loop
+    return _EVALUATE_MANY(n, *args)
+
+
+_EVALUATE_MANY = None
 
 
 def main(argv=None):
@@ -270,7 +300,9 @@ def markdown(results) -> str:
         ev = results["model_evaluation_us"]
         lines.append(f"\nRobot: {results['robot']}. One compiled model evaluation (residuals and "
                      f"Jacobian, python call included): straight CRAFT-like {ev['straight_us']:.2f} us, "
-                     f"with pulleys {ev['pulley_us']:.2f} us.\n")
+                     f"with pulleys {ev['pulley_us']:.2f} us; from compiled code (no Python call) "
+                     f"{ev.get('straight_compiled_loop_us', float('nan')):.2f} us and "
+                     f"{ev.get('pulley_compiled_loop_us', float('nan')):.2f} us.\n")
     lines.append("\n## Speed-up over scipy_lm (dense 1 kHz path, gravity)\n")
     lines.append("Ratio of median solve times, median over interleaved repeats (each repeat in brackets).\n")
     for n, v in results["speedup_vs_scipy_lm"].items():
