@@ -88,6 +88,9 @@ class FKResult:
                                  if self.model.has_pulleys and self.finite else -1)
         if self.degenerate_cable >= 0:
             self.acceptable = False
+            self.message += (f"; degenerate pulley geometry at cable "
+                             f"{self.model.robot.cable_names[self.degenerate_cable]} (anchor point "
+                             "within 2 pulley radii of the pulley centre, or on the swivel axis)")
 
     @property
     def length_residuals(self) -> np.ndarray:

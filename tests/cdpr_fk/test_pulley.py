@@ -252,7 +252,7 @@ def test_solution_in_degenerate_geometry_is_a_named_failure():
     res = make_result(mdl, pose, t, la, wrench, 1, time.perf_counter(), 'test', 1e-12)
     assert res.converged and res.taut
     assert res.status == 'degenerate_pulley' and not res.acceptable
-    assert res.degenerate_cable == 0
+    assert res.degenerate_cable == 0 and 'degenerate pulley geometry at cable c' in res.message
     # the compiled kernel says which cable (1-based), 0 when fine
     wrench_n, use_com = mdl.wrench_input(None)
     out, jac = np.empty(7), np.empty((7, 7))
