@@ -175,20 +175,20 @@ def pulley_states(d, params, out):
     Returns the 1-based index of the first degenerate cable, 0 if none.
     """
     first = 0
-    u = np.empty(3)
-    nv = np.empty(3)
     for i in range(d.shape[0]):
         rho = params[i, 8]
         if rho > 0.0:
             w = params[i, 9:12]
-            bad, beta, lf, kappa, h0, h1, h2, cos_b, sin_b = _pulley_core(d[i], w, params[i, 12:15],
-                                                                          rho)
-            bad2, full, lf, kappa = _pulley_geometry(d[i], w, params[i, 12:15], rho, u, nv)
-            out[i, 0] = rho * (1.0 - cos_b) * h0 + rho * sin_b * w[0]
-            out[i, 1] = rho * (1.0 - cos_b) * h1 + rho * sin_b * w[1]
-            out[i, 2] = rho * (1.0 - cos_b) * h2 + rho * sin_b * w[2]
-            out[i, 3:6] = u
-            out[i, 6] = full
+            bad, beta, lf, kappa, h0, h1, h2, cos_b, sin_b = _pulley_core(
+                d[i], w, params[i, 12:15], rho)
+            radial, axial = rho * (1.0 - cos_b), rho * sin_b
+            out[i, 0] = radial * h0 + axial * w[0]
+            out[i, 1] = radial * h1 + axial * w[1]
+            out[i, 2] = radial * h2 + axial * w[2]
+            out[i, 3] = sin_b * h0 + cos_b * w[0]
+            out[i, 4] = sin_b * h1 + cos_b * w[1]
+            out[i, 5] = sin_b * h2 + cos_b * w[2]
+            out[i, 6] = rho * beta + lf
             out[i, 7] = lf
             out[i, 8] = beta
             out[i, 9] = kappa

@@ -226,7 +226,8 @@ def test_length_gradient_is_u_and_energy_gradient_matches_fd(name):
         for k in range(6):
             dp = np.zeros(6)
             dp[k] = 1e-6
-            fd[k] = (mdl.potential_energy(pose + dp, la) - mdl.potential_energy(pose - dp, la)) / 2e-6
+            fd[k] = (mdl.potential_energy(pose + dp, la)
+                     - mdl.potential_energy(pose - dp, la)) / 2e-6
         assert grad == pytest.approx(fd, rel=1e-6, abs=1e-5)
 
 
@@ -248,7 +249,8 @@ def test_solution_in_degenerate_geometry_is_a_named_failure():
     pose = np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0])        # anchor on the swivel axis
     t = np.array([9.81])
     la = mdl.undeformed_lengths(pose, t)
-    wrench = mdl.wrench_matrix(pose) @ t * np.array([1, 1, 1, 0.3, 0.3, 0.3])   # "balanced"
+    # the wrench W t balances the (clamped) model exactly: torques back in N m (r = 0.3 m)
+    wrench = mdl.wrench_matrix(pose) @ t * np.array([1, 1, 1, 0.3, 0.3, 0.3])
     res = make_result(mdl, pose, t, la, wrench, 1, time.perf_counter(), 'test', 1e-12)
     assert res.converged and res.taut
     assert res.status == 'degenerate_pulley' and not res.acceptable
@@ -304,7 +306,8 @@ def test_round_trip_ufknn_sgd_with_pulleys(pulley_path):
     # the paper's learning rate, a threshold tight enough for the 0.01 mm target
     net = UFKNN(mdl, optimizer='sgd', learning_rate=1e-4, loss_threshold=1e-10,
                 max_iterations=20000)
-    assert net.initialize(dense.poses[0], dense.tensions[0], dense.undeformed_lengths[0]).acceptable
+    first = net.initialize(dense.poses[0], dense.tensions[0], dense.undeformed_lengths[0])
+    assert first.acceptable
     for k in range(1, len(dense)):
         assert_close(net.solve(dense.undeformed_lengths[k]), dense, k)
 
