@@ -20,7 +20,7 @@ from scipy.optimize import least_squares
 
 from numba import njit
 
-from .kinetostatics import KinetostaticModel, evaluate_kernel, solve_small
+from .kinetostatics import KinetostaticModel, evaluate_kernel, first_degenerate_pulley, solve_small
 
 #: Loss at or below which a solve counts as converged. Loss 1e-12 bounds the
 #: length residuals by r * 1e-6 = 0.4 um and the wrench residuals by
@@ -84,8 +84,9 @@ class FKResult:
             self.pose, self.tensions, self.model.axial_stiffness, MAX_STRAIN)
         # A pose whose anchor point is inside or on the axis of a pulley: the model
         # clamps there, so such a "solution" is not one (status degenerate_pulley).
-        self.degenerate_cable = (self.model.first_degenerate_cable(self.pose)
-                                 if self.model.has_pulleys and self.finite else -1)
+        # (compiled, called directly: this runs for every message; a NaN pose is not degenerate)
+        self.degenerate_cable = (first_degenerate_pulley(self.pose, self.model.params) - 1
+                                 if self.model.has_pulleys else -1)
         if self.degenerate_cable >= 0:
             self.acceptable = False
             self.message += (f"; degenerate pulley geometry at cable "
@@ -590,4 +591,7 @@ def warm_up(model: KinetostaticModel | None = None) -> float:
                    UFKNN(model, hidden_nodes=4, optimizer="sgd", max_iterations=2)):
         solver.initialize(pose, tensions, lengths)
     model.residuals_and_jacobian(pose, tensions, lengths, np.zeros(6))
+    # the pulley kernels too (a straight model skips them), so `make kernels` caches them
+    first_degenerate_pulley(pose, model.params)
+    model.pulley_geometry(pose)
     return time.perf_counter() - started
