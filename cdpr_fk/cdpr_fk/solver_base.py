@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from .kinetostatics import KinetostaticModel
+from .kinetostatics import KinetostaticModel, first_degenerate_pulley
 
 #: Loss at or below which a solve counts as converged. Loss 1e-12 bounds the
 #: length residuals by r * 1e-6 = 0.4 um and the wrench residuals by
@@ -28,10 +28,13 @@ DEFAULT_ACCEPT_LOSS = 1e-12
 MAX_STRAIN = 0.05
 
 #: Outcome codes of the fused entries (:meth:`Solver.solve_into`), index = code;
-#: the names are those of :attr:`FKResult.status`, in its order of precedence.
-STATUS_NAMES = ('ok', 'invalid_input', 'non_finite', 'not_converged', 'slack', 'overstretched')
+#: the names are those of :attr:`FKResult.status`. Precedence (first that applies):
+#: invalid_input, non_finite, degenerate_pulley, not_converged, slack, overstretched.
+STATUS_NAMES = ('ok', 'invalid_input', 'non_finite', 'not_converged', 'slack', 'overstretched',
+                'degenerate_pulley')
 STATUS_OK = 0
 STATUS_INVALID_INPUT = 1
+STATUS_DEGENERATE_PULLEY = 6
 
 
 def output_size(num_cables: int) -> int:
@@ -87,11 +90,25 @@ class FKResult:
     message: str = ""
     min_hessian_eigenvalue: float = float("nan")
     acceptable: bool = field(init=False)
+    #: Index of the first cable whose pulley geometry is degenerate at ``pose``, -1 if none.
+    degenerate_cable: int = field(init=False)
 
     def __post_init__(self):
         # Computed once, in compiled code: this is checked for every message at 1 kHz.
         self.acceptable = bool(self.converged) and _finite_taut_plausible(
             self.pose, self.tensions, self.model.axial_stiffness, MAX_STRAIN)
+        self._check_pulleys()
+
+    def _check_pulleys(self) -> None:
+        # A pose whose anchor point is inside or on the axis of a pulley: the model
+        # clamps there, so such a "solution" is not one (status degenerate_pulley).
+        # (compiled; a NaN pose is not degenerate)
+        self.degenerate_cable = self.model.first_degenerate_cable(self.pose)
+        if self.degenerate_cable >= 0:
+            self.acceptable = False
+            self.message += (f"; degenerate pulley geometry at cable "
+                             f"{self.model.robot.cable_names[self.degenerate_cable]} (anchor point "
+                             "within 2 pulley radii of the pulley centre, or on the swivel axis)")
 
     @classmethod
     def from_output(cls, model: KinetostaticModel, out: np.ndarray, undeformed_lengths,
@@ -119,6 +136,7 @@ class FKResult:
             'undeformed_lengths': undeformed_lengths, 'model': model, 'solve_time': solve_time,
             'solver': solver, 'message': message, 'min_hessian_eigenvalue': math.nan,
             'acceptable': status == STATUS_OK}
+        result._check_pulleys()
         return result
 
     @property
@@ -175,11 +193,14 @@ class FKResult:
 
     @property
     def status(self) -> str:
-        """One word for diagnostics: ok, invalid_input, non_finite, not_converged, slack or overstretched."""
+        """One word for diagnostics: ok, invalid_input, non_finite, degenerate_pulley,
+        not_converged, slack or overstretched."""
         if self.message.startswith("invalid input"):
             return "invalid_input"
         if not self.finite:
             return "non_finite"
+        if self.degenerate_cable >= 0:
+            return "degenerate_pulley"
         if not self.converged:
             return "not_converged"
         if not self.taut:
@@ -268,12 +289,12 @@ def message_input_ok(lengths_hat, wrench, has_wrench, num_cables):
 
 @njit(cache=True)
 def finish_output(out, lengths_hat, axial_stiffness, r, loss, iterations, steps, accept_loss,
-                  max_strain):
+                  max_strain, params):
     """
     Write the loss, iterations, status code and elongated lengths into ``out``.
 
     ``out`` (:func:`output_size`) holds y and the residuals already. The status
-    code follows :attr:`FKResult.status` (non-finite, then not converged,
+    code follows :attr:`FKResult.status` (non-finite, degenerate pulley, not converged,
     slack, overstretched); 0 is exactly :attr:`FKResult.acceptable`. Elongated
     lengths (m) are l_i = (l_hat - r res_i) (1 + t_i / (E_0 A_0)_i), eq. 3.
     Returns the status code.
@@ -290,6 +311,8 @@ def finish_output(out, lengths_hat, axial_stiffness, r, loss, iterations, steps,
     status = 0
     if not finite:
         status = 2
+    elif first_degenerate_pulley(out[:6], params) > 0:
+        status = STATUS_DEGENERATE_PULLEY
     elif not loss <= accept_loss:
         status = 3
     else:

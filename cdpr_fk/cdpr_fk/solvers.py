@@ -18,7 +18,7 @@ from scipy.optimize import least_squares
 
 from numba import njit
 
-from .kinetostatics import KinetostaticModel, evaluate_kernel, solve_small_work
+from .kinetostatics import KinetostaticModel, evaluate_kernel, first_degenerate_pulley, solve_small_work
 # The shared base, re-exported: every public name stays importable from here.
 from .solver_base import (  # noqa: F401
     DEFAULT_ACCEPT_LOSS, MAX_STRAIN, STATUS_NAMES, STATUS_OK, FKResult, FusedSolver, Solver,
@@ -182,7 +182,7 @@ def _newton_message(blob, lengths_hat, wrench, has_wrench):
     residual = out[n:2 * n]
     loss = residual @ residual
     status = finish_output(out, lengths_hat, axial_stiffness, settings[6], loss, it, 0.0,
-                           settings[4], settings[5])
+                           settings[4], settings[5], params)
     if status == 0:
         y_state[:] = out[:n]
     return status
@@ -440,4 +440,7 @@ def warm_up(model: KinetostaticModel | None = None) -> float:
                    UFKNN(model, hidden_nodes=4, optimizer="sgd", max_iterations=2)):
         solver.initialize(pose, tensions, lengths)
     model.residuals_and_jacobian(pose, tensions, lengths, np.zeros(6))
+    # the pulley kernels too (a straight model skips them), so `make kernels` caches them
+    first_degenerate_pulley(pose, model.params)
+    model.pulley_geometry(pose)
     return time.perf_counter() - started

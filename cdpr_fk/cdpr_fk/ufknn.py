@@ -397,7 +397,7 @@ def _ufknn_message(blob, lengths_hat, wrench, has_wrench):
                              int(settings[2]), settings[4], rest, out)
         steps = it
     status = finish_output(out, lengths_hat, segment(blob, _EA), settings[7], loss, it, steps,
-                           settings[5], settings[6])
+                           settings[5], settings[6], params)
     if status == 0 and steps > 0:
         state[0] = 1 - current
     return status
