@@ -239,25 +239,12 @@ def rotation_matrices(angles: np.ndarray) -> np.ndarray:
 
 def has_pulleys(robot: Robot) -> bool:
     """
-    Tell whether the robot has swivel pulleys (any Robot field named ``*pulley*`` set).
+    Tell whether the robot has swivel pulleys (:attr:`Robot.has_pulleys`).
 
-    Written without knowing the field's layout so that it keeps working when pulleys are
-    added to :class:`Robot`: the analytic geometry derivatives below are those of the
-    straight cable, so with pulleys :func:`model_terms` differentiates numerically.
+    The analytic geometry derivatives below are those of the straight cable,
+    so with pulleys :func:`model_terms` differentiates numerically.
     """
-    for f in dataclasses.fields(robot):
-        if 'pulley' in f.name:
-            value = getattr(robot, f.name)
-            if value is None:
-                continue
-            try:
-                arr = np.asarray(value, dtype=float)
-            except (TypeError, ValueError):
-                return True
-            if arr.size and np.any(np.isfinite(arr) & (arr != 0.0)):
-                return True
-    return False
-
+    return robot.has_pulleys
 
 def _finite_difference_parameters(pset, robot, poses, tensions, positions, wrenches):
     """Differentiate e by theta with central differences of the compiled kernel, (N, m+6, P)."""

@@ -165,9 +165,10 @@ def test_bad_input_names_the_cable_and_keeps_the_state(craft, name):
     assert cable in s.solve(cases[1][0]).message
 
 
-def test_status_code_follows_the_fkresult_properties():
+@pytest.mark.parametrize('robot_name', ['craft_like_4c', 'craft_like_4c_pulley'])
+def test_status_code_follows_the_fkresult_properties(robot_name):
     """finish_output's status against FKResult.status/acceptable on crafted outputs."""
-    mdl = KinetostaticModel(load_robot(packaged_robot_path('craft_like_4c')))
+    mdl = KinetostaticModel(load_robot(packaged_robot_path(robot_name)))
     m, n = mdl.num_cables, mdl.num_unknowns
     ea = mdl.axial_stiffness
     rng = np.random.default_rng(3)
@@ -183,7 +184,8 @@ def test_status_code_follows_the_fkresult_properties():
             out[:6] = rng.normal(size=6) * 0.1
             out[6:n] = tensions
             out[n:2 * n] = rng.normal(size=n) * 1e-7
-            status = finish_output(out, la, ea, mdl.r, loss, 3, 1, 1e-12, MAX_STRAIN)
+            status = finish_output(out, la, ea, mdl.r, loss, 3, 1, 1e-12, MAX_STRAIN,
+                                   mdl.params)
             ref = FKResult(pose=out[:6].copy(), tensions=out[6:n].copy(), iterations=3,
                            loss=float('inf') if np.isnan(loss) else loss,
                            converged=bool(loss <= 1e-12), residuals=out[n:2 * n].copy(),
@@ -195,3 +197,13 @@ def test_status_code_follows_the_fkresult_properties():
             if status != 2:
                 np.testing.assert_allclose(fast.elongated_lengths, ref.elongated_lengths,
                                            rtol=1e-15)
+    if mdl.has_pulleys:
+        # anchor point 1 on its pulley's exit point (on the swivel axis): degenerate
+        out = np.zeros(output_size(m))
+        out[:3] = mdl.exit_points[0] - mdl.anchor_points[0]
+        out[6:n] = base_t
+        status = finish_output(out, la, ea, mdl.r, 1e-15, 3, 1, 1e-12, MAX_STRAIN, mdl.params)
+        assert STATUS_NAMES[status] == 'degenerate_pulley'
+        fast = FKResult.from_output(mdl, out, la, 'x', 1e-12, 0.0)
+        assert fast.status == 'degenerate_pulley' and not fast.acceptable
+        assert fast.degenerate_cable == 0 and mdl.robot.cable_names[0] in fast.message
