@@ -328,3 +328,47 @@ def pose_stamped_to_array(msg: PoseStamped, out: np.ndarray | None = None) -> np
 def pose_is_finite(pose: Iterable[float]) -> bool:
     """True if every entry of the pose is finite."""
     return bool(np.isfinite(np.asarray(pose, dtype=np.float64)).all())
+
+
+# ---------------------------------------------------------------------------
+# PoseWithCovarianceStamped (platform_pose_with_covariance)
+def make_pose_with_covariance_template(pose_msg: PoseStamped | None = None, frame_id: str = ''):
+    """
+    Return a PoseWithCovarianceStamped to refill per message.
+
+    With ``pose_msg``, the new message shares its header and pose objects: a
+    pose written into ``pose_msg`` in place (:func:`pose_to_pose_stamped`
+    with ``out=``) is then also this message's pose and stamp, with no copy.
+    """
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    msg = PoseWithCovarianceStamped()
+    if pose_msg is not None:
+        msg.header = pose_msg.header
+        msg.pose.pose = pose_msg.pose
+    else:
+        msg.header.frame_id = frame_id
+    return msg
+
+
+def covariance_to_message(covariance: np.ndarray, out) -> None:
+    """
+    Write a (6, 6) covariance into ``out.pose.covariance`` (row-major, 36 floats), in place.
+
+    ``out`` is a PoseWithCovarianceStamped (or PoseWithCovariance, whose
+    ``covariance`` is then used directly). Coordinates as INTERFACE.md:
+    x, y, z, rotation about the fixed X, Y, Z axes (m^2, rad^2).
+    """
+    target = out.pose.covariance if hasattr(out, 'pose') and hasattr(out.pose, 'covariance') \
+        else out.covariance
+    target[:] = np.asarray(covariance, dtype=np.float64).reshape(36)
+
+
+def pose_with_covariance_to_arrays(msg, pose_out: np.ndarray | None = None
+                                   ) -> tuple[np.ndarray, np.ndarray]:
+    """PoseWithCovarianceStamped -> (pose [x, y, z, roll, pitch, yaw] (6,), covariance (6, 6))."""
+    p, o = msg.pose.pose.position, msg.pose.pose.orientation
+    s = pose_out if pose_out is not None else np.empty(6)
+    s[0], s[1], s[2] = p.x, p.y, p.z
+    s[3:6] = quaternion_to_rpy(o.x, o.y, o.z, o.w)
+    cov = np.array(msg.pose.covariance, dtype=np.float64).reshape(6, 6)
+    return s, cov

@@ -1,0 +1,495 @@
+"""
+First-order covariance of the forward geometrico-static solution.
+
+The solution y = [s; t] (pose (6,), tensions (m,)) satisfies the model's m+6
+residual equations F(y, x) = 0 (:class:`~cdpr_fk.kinetostatics.KinetostaticModel`),
+where x = [undeformed lengths l_hat (m,) in m; external wrench w_e (6,) in
+N, N m]. By the implicit function theorem, to first order
+
+    dy/dx = -F_y^-1 F_x,    Cov(y) = (dy/dx) Cov(x) (dy/dx)^T,
+
+with F_y the solver's Jacobian at the solution and F_x diagonal, taken from
+the model's own normalization: the length residuals are (l_hat - xi) / r, so
+dF/dl_hat = 1 / r; the wrench residuals are sqrt(mu) / (m_E g) (w_e - W t)
+with torques divided by r, so dF/dw_e = sqrt(mu) / (m_E g) [1, 1, 1, 1/r,
+1/r, 1/r] (:meth:`KinetostaticModel.normalized_wrench` times
+:attr:`KinetostaticModel.wrench_scale`).
+
+Orientation: the solver's coordinates are roll, pitch, yaw; the published
+covariance is in rotations about the fixed base X, Y, Z axes (small rotation
+vector, delta R R^T = skew(omega)), omega = E(rpy) d(rpy) with E the model's
+:func:`~cdpr_fk.kinetostatics.angular_velocity_map`. So the 6x6 pose covariance is
+in [x, y, z, rot X, rot Y, rot Z] (m^2, m rad, rad^2).
+
+Cov(x) is diagonal (independent length and wrench errors) plus, optionally,
+a model-parameter term: with the parameter Jacobian F_theta = dF/dtheta
+((m+6, P), at the solution) and the parameter covariance Cov_theta (P, P),
+the residual perturbation gains F_theta Cov_theta F_theta^T (same first-order
+rule). Internally every source is one factor B (m+6, k) with Cov(dF) = B B^T,
+and Cov(y) = A A^T with A = F_y^-1 B, a Gram matrix: symmetric by
+construction (upper triangle mirrored) and positive semi-definite up to
+rounding (relative eigenvalue error ~1e-15), also when it is rank-deficient
+(m < 6 cables and no wrench noise: rank m). A singular or non-finite F_y
+gives ``ok = False`` and zero matrices, never NaN.
+
+What it is not: first order in the stated input noise only. Model error
+(geometry, stiffness, mass) is not in it unless a parameter covariance is
+supplied; nonlinearity matters only for noise far above the mm range.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from .kinetostatics import KinetostaticModel, evaluate_kernel
+
+#: Names of the 6 pose-covariance coordinates, in order.
+POSE_COVARIANCE_AXES = ('x', 'y', 'z', 'rot_x', 'rot_y', 'rot_z')
+
+
+@njit(cache=True)
+def _covariance_kernel(pose, tensions, lengths_hat, wrench_n, use_com, params, noise_factor,
+                       res, J, M, A, pose_cov, tension_cov):
+    """
+    Fill ``pose_cov`` (6, 6) and ``tension_cov`` (m, m); False if F_y is singular.
+
+    ``noise_factor`` B (n, k), n = m+6: Cov(dF) = B B^T. ``res`` (n,), ``J``
+    (n, n), ``M`` (n, n) and ``A`` (n, k) are work buffers. Solves
+    F_y A = B by Gaussian elimination with partial pivoting (several
+    right-hand sides at once, no allocation), maps rows 3..5 of A from
+    roll-pitch-yaw to fixed-axis rotations by E, then forms A A^T.
+    """
+    n = res.size
+    k = noise_factor.shape[1]
+    m = n - 6
+    evaluate_kernel(pose, tensions, lengths_hat, wrench_n, use_com, params, True, res, J)
+    for i in range(n):
+        for j in range(n):
+            M[i, j] = J[i, j]
+        for j in range(k):
+            A[i, j] = noise_factor[i, j]
+    ok = True
+    for col in range(n):
+        pivot = col
+        best = abs(M[col, col])
+        for row in range(col + 1, n):
+            if abs(M[row, col]) > best:
+                best = abs(M[row, col])
+                pivot = row
+        if not (best > 0.0 and best < math.inf):       # also catches NaN
+            ok = False
+            break
+        if pivot != col:
+            for j in range(n):
+                M[col, j], M[pivot, j] = M[pivot, j], M[col, j]
+            for j in range(k):
+                A[col, j], A[pivot, j] = A[pivot, j], A[col, j]
+        inv = 1.0 / M[col, col]
+        for row in range(col + 1, n):
+            factor = M[row, col] * inv
+            if factor != 0.0:
+                for j in range(col, n):
+                    M[row, j] -= factor * M[col, j]
+                for j in range(k):
+                    A[row, j] -= factor * A[col, j]
+    if ok:
+        for row in range(n - 1, -1, -1):
+            inv = 1.0 / M[row, row]
+            for j in range(k):
+                acc = A[row, j]
+                for c in range(row + 1, n):
+                    acc -= M[row, c] * A[c, j]
+                A[row, j] = acc * inv
+        # omega = E rpy' (kinetostatics.angular_velocity_map), applied to rows 3..5
+        theta, psi = pose[4], pose[5]
+        ct, st = math.cos(theta), math.sin(theta)
+        cp, sp = math.cos(psi), math.sin(psi)
+        for j in range(k):
+            a0, a1, a2 = A[3, j], A[4, j], A[5, j]
+            A[3, j] = cp * ct * a0 - sp * a1
+            A[4, j] = sp * ct * a0 + cp * a1
+            A[5, j] = -st * a0 + a2
+        for i in range(6):
+            for j in range(i, 6):
+                acc = 0.0
+                for c in range(k):
+                    acc += A[i, c] * A[j, c]
+                pose_cov[i, j] = acc
+                pose_cov[j, i] = acc
+        for i in range(m):
+            for j in range(i, m):
+                acc = 0.0
+                for c in range(k):
+                    acc += A[6 + i, c] * A[6 + j, c]
+                tension_cov[i, j] = acc
+                tension_cov[j, i] = acc
+        for i in range(6):
+            if not math.isfinite(pose_cov[i, i]):
+                ok = False
+        for i in range(m):
+            if not math.isfinite(tension_cov[i, i]):
+                ok = False
+        if ok:
+            # a NaN can hide off the diagonal only with an infinite diagonal, caught
+            # above; check the rest anyway (cheap)
+            for i in range(6):
+                for j in range(6):
+                    if not math.isfinite(pose_cov[i, j]):
+                        ok = False
+    if not ok:
+        pose_cov[:, :] = 0.0
+        tension_cov[:, :] = 0.0
+    return ok
+
+
+def expand_length_std(length_std, num_cables: int, cable_names=None) -> np.ndarray:
+    """
+    Return the length standard deviations (m,) in m from a scalar or one value per cable.
+
+    Raises ValueError naming the field (and the cable) for a wrong count or a
+    negative / non-finite value.
+    """
+    values = np.atleast_1d(np.asarray(length_std, dtype=float)).ravel()
+    if values.size == 1:
+        values = np.full(num_cables, values[0])
+    if values.size != num_cables:
+        raise ValueError(f'uncertainty.length_std: expected 1 or {num_cables} values (one per '
+                         f'cable), got {values.size}')
+    for i, v in enumerate(values):
+        if not (math.isfinite(v) and v >= 0.0):
+            name = cable_names[i] if cable_names is not None else f'cable {i + 1}'
+            raise ValueError(f'uncertainty.length_std: value for {name} is {v} '
+                             '(must be a finite number >= 0, m)')
+    return values
+
+
+def expand_wrench_std(wrench_std) -> np.ndarray:
+    """
+    Return the wrench standard deviations (6,) [N, N, N, N m, N m, N m].
+
+    Accepts 2 values [force N, torque N m] (the same for every axis) or 6.
+    """
+    values = np.atleast_1d(np.asarray(wrench_std, dtype=float)).ravel()
+    if values.size == 2:
+        values = np.repeat(values, 3)
+    if values.size != 6:
+        raise ValueError('uncertainty.wrench_std: expected 2 values [force N, torque N m] or 6 '
+                         f'[fx, fy, fz, tx, ty, tz], got {values.size}')
+    if not (np.isfinite(values).all() and (values >= 0.0).all()):
+        raise ValueError(f'uncertainty.wrench_std: values must be finite and >= 0, got '
+                         f'{values.tolist()}')
+    return values
+
+
+def input_sensitivity(model: KinetostaticModel) -> np.ndarray:
+    """
+    Return the diagonal of F_x = dF/dx, shape (m+6,), for x = [l_hat (m); w_e (6)].
+
+    From the model's normalization: 1/r for each length residual (1/m), and
+    sqrt(mu)/(m_E g) times [1, 1, 1, 1/r, 1/r, 1/r] for the wrench residuals
+    (1/N, 1/(N m)).
+    """
+    m = model.num_cables
+    out = np.empty(m + 6)
+    out[:m] = 1.0 / model.r
+    out[m:] = model.wrench_scale * model.normalized_wrench(np.ones(6))
+    return out
+
+
+def psd_factor(covariance: np.ndarray, name: str = 'covariance') -> np.ndarray:
+    """
+    Return L (P, P) with L L^T = the symmetrized covariance, negative eigenvalues clipped.
+
+    Raises ValueError for a non-square or non-finite matrix, or one with an
+    eigenvalue below -1e-9 times the largest (not a covariance).
+    """
+    c = np.asarray(covariance, dtype=float)
+    if c.ndim != 2 or c.shape[0] != c.shape[1] or not np.isfinite(c).all():
+        raise ValueError(f'{name}: expected a finite square matrix, got shape {c.shape}')
+    c = 0.5 * (c + c.T)
+    w, v = np.linalg.eigh(c)
+    if w.size and w.min() < -1e-9 * max(w.max(), 0.0) - 1e-300:
+        raise ValueError(f'{name}: not positive semi-definite (eigenvalue {w.min():.3g})')
+    return v * np.sqrt(np.clip(w, 0.0, None))
+
+
+@dataclass
+class Uncertainty:
+    """
+    First-order uncertainty of one solution.
+
+    Attributes
+    ----------
+    ok : bool
+        False if F_y was singular or the result not finite (matrices are then zero).
+    pose_covariance : array, shape (6, 6)
+        [x, y, z, rot X, rot Y, rot Z] (fixed base axes), m^2, m rad, rad^2.
+    tension_covariance : array, shape (m, m)
+        N^2.
+    tension_std : array, shape (m,)
+        N.
+
+    """
+
+    ok: bool
+    pose_covariance: np.ndarray
+    tension_covariance: np.ndarray
+
+    @property
+    def tension_std(self) -> np.ndarray:
+        return np.sqrt(np.clip(np.diag(self.tension_covariance), 0.0, None))
+
+    @property
+    def pose_std(self) -> np.ndarray:
+        """Standard deviations (6,): m for x, y, z; rad for rotations about X, Y, Z."""
+        return np.sqrt(np.clip(np.diag(self.pose_covariance), 0.0, None))
+
+
+class CovarianceEstimator:
+    """
+    Per-message first-order covariance with preallocated buffers.
+
+    Parameters
+    ----------
+    model : KinetostaticModel
+    length_std : float or sequence of m floats
+        Standard deviation of each measured undeformed length, m.
+    wrench_std : sequence of 2 or 6 floats
+        Of the wrench input: [force N, torque N m] or per component.
+    parameter_covariance : array (P, P), optional
+        Covariance of model parameters theta; then :meth:`compute` takes
+        ``parameter_jacobian`` F_theta = dF/dtheta (m+6, P) at the solution.
+
+    :meth:`compute` overwrites :attr:`pose_covariance` (6, 6) and
+    :attr:`tension_covariance` (m, m) in place and returns ``ok``; copy them
+    to keep them.
+
+    """
+
+    def __init__(self, model: KinetostaticModel, length_std=1e-4, wrench_std=(0.0, 0.0),
+                 parameter_covariance=None):
+        self.model = model
+        m = model.num_cables
+        n = m + 6
+        self.length_std = expand_length_std(length_std, m, model.robot.cable_names)
+        self.wrench_std = expand_wrench_std(wrench_std)
+        sigma = np.concatenate([self.length_std, self.wrench_std]) * input_sensitivity(model)
+        keep = np.flatnonzero(sigma > 0.0)
+        if keep.size == 0:            # no noise at all: one zero column keeps shapes valid
+            keep = np.array([0])
+        diag = np.zeros((n, keep.size))
+        diag[keep, np.arange(keep.size)] = sigma[keep]
+        self._diag_factor = diag
+        self.parameter_factor = None
+        if parameter_covariance is not None:
+            self.parameter_factor = psd_factor(parameter_covariance, 'parameter covariance')
+            p = self.parameter_factor.shape[0]
+            self._full_factor = np.zeros((n, keep.size + p))
+            self._full_factor[:, :keep.size] = diag
+        self._res = np.empty(n)
+        self._J = np.empty((n, n))
+        self._M = np.empty((n, n))
+        self._A = np.empty((n, keep.size))
+        self._A_full = None if parameter_covariance is None else np.empty(self._full_factor.shape)
+        self.pose_covariance = np.zeros((6, 6))
+        self.tension_covariance = np.zeros((m, m))
+        self._wrench_obj = self
+        self._wrench_in = None
+
+    def compute(self, pose, tensions, undeformed_lengths, wrench=None,
+                parameter_jacobian=None) -> bool:
+        """
+        Compute the covariance at a solution; True on success.
+
+        ``pose`` (6,), ``tensions`` (m,), ``undeformed_lengths`` (m,) and
+        ``wrench`` ((6,) or None = gravity at the pose) exactly as given to
+        the solver (contiguous float64). ``parameter_jacobian`` (m+6, P) adds
+        the model-parameter term (needs ``parameter_covariance``).
+        """
+        if wrench is not self._wrench_obj:     # the node keeps one wrench array until the next
+            self._wrench_in = self.model.wrench_input(wrench)
+            self._wrench_obj = wrench
+        wrench_n, use_com = self._wrench_in
+        factor, A = self._diag_factor, self._A
+        if parameter_jacobian is not None:
+            if self.parameter_factor is None:
+                raise ValueError('parameter_jacobian given but no parameter_covariance')
+            factor, A = self._full_factor, self._A_full
+            factor[:, self._diag_factor.shape[1]:] = (
+                np.asarray(parameter_jacobian, dtype=float) @ self.parameter_factor)
+        return _covariance_kernel(pose, tensions, undeformed_lengths, wrench_n, use_com,
+                                  self.model.params, factor, self._res, self._J, self._M, A,
+                                  self.pose_covariance, self.tension_covariance)
+
+    def uncertainty(self, pose, tensions, undeformed_lengths, wrench=None,
+                    parameter_jacobian=None) -> Uncertainty:
+        """:meth:`compute`, returned as an :class:`Uncertainty` (copies)."""
+        ok = self.compute(np.ascontiguousarray(pose, dtype=float),
+                          np.ascontiguousarray(tensions, dtype=float),
+                          np.ascontiguousarray(undeformed_lengths, dtype=float),
+                          None if wrench is None else np.ascontiguousarray(wrench, dtype=float),
+                          parameter_jacobian)
+        return Uncertainty(ok=bool(ok), pose_covariance=self.pose_covariance.copy(),
+                           tension_covariance=self.tension_covariance.copy())
+
+
+def solution_uncertainty(model: KinetostaticModel, pose, tensions, undeformed_lengths,
+                         wrench=None, length_std=1e-4, wrench_std=(0.0, 0.0),
+                         parameter_jacobian=None, parameter_covariance=None) -> Uncertainty:
+    """
+    Return the first-order :class:`Uncertainty` of one solution (convenience, allocates).
+
+    Arguments as :class:`CovarianceEstimator` and :meth:`CovarianceEstimator.compute`.
+    """
+    est = CovarianceEstimator(model, length_std, wrench_std, parameter_covariance)
+    return est.uncertainty(pose, tensions, undeformed_lengths, wrench, parameter_jacobian)
+
+
+@dataclass
+class Conditioning:
+    """
+    How much length noise is amplified into the pose, per unit length standard deviation.
+
+    Attributes
+    ----------
+    position : float
+        Largest position standard deviation (any direction) per unit
+        independent length noise on every cable, m/m.
+    rotation : float
+        Largest rotation standard deviation (about any fixed axis), rad/m.
+    tension : float
+        Largest tension standard deviation, N/m.
+    ok : bool
+
+    """
+
+    position: float
+    rotation: float
+    tension: float
+    ok: bool
+
+
+def conditioning(model: KinetostaticModel, pose, tensions, undeformed_lengths,
+                 wrench=None) -> Conditioning:
+    """Compute the FK's :class:`Conditioning` at a solution (length noise only, unit std)."""
+    u = solution_uncertainty(model, pose, tensions, undeformed_lengths, wrench,
+                             length_std=1.0, wrench_std=(0.0, 0.0))
+    if not u.ok:
+        return Conditioning(math.nan, math.nan, math.nan, False)
+    c = u.pose_covariance
+    pos = float(np.sqrt(max(np.linalg.eigvalsh(c[:3, :3])[-1], 0.0)))
+    rot = float(np.sqrt(max(np.linalg.eigvalsh(c[3:, 3:])[-1], 0.0)))
+    ten = float(u.tension_std.max(initial=0.0))
+    return Conditioning(pos, rot, ten, True)
+
+
+# ---------------------------------------------------------------- scoring
+def rotation_error_vector(est_rpy, true_rpy) -> np.ndarray:
+    """
+    Return the rotation vectors (N, 3) of R_est R_true^T (fixed base axes), rad.
+
+    The orientation error in the coordinates of the pose covariance.
+    """
+    from scipy.spatial.transform import Rotation
+    est = Rotation.from_euler('xyz', np.atleast_2d(est_rpy))     # extrinsic xyz = Rz Ry Rx
+    true = Rotation.from_euler('xyz', np.atleast_2d(true_rpy))
+    return (est * true.inv()).as_rotvec()
+
+
+def pose_errors(est_poses, true_poses) -> np.ndarray:
+    """Return errors (N, 6) [dx, dy, dz, rot X, rot Y, rot Z] (m, rad), estimate vs truth."""
+    est = np.atleast_2d(np.asarray(est_poses, dtype=float))
+    true = np.atleast_2d(np.asarray(true_poses, dtype=float))
+    out = np.empty((est.shape[0], 6))
+    out[:, :3] = est[:, :3] - true[:, :3]
+    out[:, 3:] = rotation_error_vector(est[:, 3:], true[:, 3:]) if len(est) else 0.0
+    return out
+
+
+#: Probability that a chi-square(3) variable is below 1, 4, 9 (1, 2, 3 sigma ellipsoids).
+CHI2_3_INSIDE = {1: 0.198748, 2: 0.738536, 3: 0.970709}
+
+
+def nees_scores(errors, covariances, rank_tolerance: float = 1e-9,
+                confidence: float = 0.95) -> dict:
+    """
+    Score covariances against observed errors: NEES and ellipsoid fractions.
+
+    Parameters
+    ----------
+    errors : array (N, 6)
+        [dx, dy, dz, rot X, rot Y, rot Z] (m, rad), e.g. :func:`pose_errors`.
+    covariances : array (N, 6, 6)
+        The published covariances in the same coordinates.
+
+    The 6-DOF NEES of a sample is e^T C^+ e with the pseudo-inverse C^+
+    (eigenvalues below ``rank_tolerance`` times the largest count as zero);
+    its expected value is the rank of C (6 where C is full rank; m for an
+    m < 6 cable robot without wrench noise), so the per-sample rank is the
+    expected value. (The error component outside the range of C is reported
+    separately, as the RMS ``out_of_range`` residual: a rank-deficient
+    covariance claims those directions are exact.) The position NEES uses
+    the 3x3 position block (3 DOF, expected 3) and gives the fractions of
+    samples inside the 1, 2, 3 sigma ellipsoids (chi-square(3):
+    19.9 %, 73.9 %, 97.1 %).
+
+    The mean NEES of N independent samples with ranks k_i is
+    chi-square(sum k_i) / N; the two-sided ``confidence`` interval of that
+    mean is reported and ``consistent`` says whether the mean lies in it.
+    Samples with a non-finite error or covariance are skipped (counted).
+    """
+    from scipy.stats import chi2
+
+    e = np.asarray(errors, dtype=float).reshape(-1, 6)
+    c = np.asarray(covariances, dtype=float).reshape(-1, 6, 6)
+    if e.shape[0] != c.shape[0]:
+        raise ValueError(f'errors ({e.shape[0]}) and covariances ({c.shape[0]}) differ in count')
+    good = np.isfinite(e).all(axis=1) & np.isfinite(c).all(axis=(1, 2))
+    e, c = e[good], c[good]
+    n = e.shape[0]
+    out = {'samples': int(n), 'skipped_non_finite': int((~good).sum())}
+    if n == 0:
+        out.update({'nees_6dof': None, 'nees_position': None, 'position_inside_sigma': None})
+        return out
+    c = 0.5 * (c + np.transpose(c, (0, 2, 1)))
+    w, v = np.linalg.eigh(c)
+    wmax = np.maximum(w[:, -1:], 1e-300)
+    keep = w > rank_tolerance * wmax
+    ranks = keep.sum(axis=1)
+    proj = np.einsum('nij,ni->nj', v, e)                      # error in the eigenbasis
+    inv_w = np.where(keep, 1.0 / np.where(keep, w, 1.0), 0.0)
+    nees6 = np.sum(proj * proj * inv_w, axis=1)
+    outside = np.sqrt(np.sum(np.where(keep, 0.0, proj * proj), axis=1))
+    wp, vp = np.linalg.eigh(c[:, :3, :3])
+    keep_p = wp > rank_tolerance * np.maximum(wp[:, -1:], 1e-300)
+    proj_p = np.einsum('nij,ni->nj', vp, e[:, :3])
+    nees3 = np.sum(proj_p * proj_p * np.where(keep_p, 1.0 / np.where(keep_p, wp, 1.0), 0.0),
+                   axis=1)
+    ranks_p = keep_p.sum(axis=1)
+
+    def mean_stats(values, dofs):
+        total = int(dofs.sum())
+        mean = float(values.mean())
+        lo, hi = ((chi2.ppf(0.5 * (1 - confidence), total) / n,
+                   chi2.ppf(0.5 * (1 + confidence), total) / n) if total > 0 else (0.0, 0.0))
+        return {'mean': mean, 'expected': float(dofs.mean()),
+                'interval': [float(lo), float(hi)], 'confidence': confidence,
+                'consistent': bool(lo <= mean <= hi),
+                'median': float(np.median(values)), 'max': float(values.max())}
+
+    out['nees_6dof'] = mean_stats(nees6, ranks)
+    out['nees_6dof']['rank_min'] = int(ranks.min())
+    out['nees_6dof']['rank_max'] = int(ranks.max())
+    out['nees_6dof']['out_of_range_rms'] = float(np.sqrt(np.mean(outside ** 2)))
+    out['nees_position'] = mean_stats(nees3, ranks_p)
+    full3 = ranks_p == 3
+    inside = {}
+    for k, p in CHI2_3_INSIDE.items():
+        frac = float(np.mean(nees3[full3] <= k * k)) if full3.any() else None
+        inside[f'{k}_sigma'] = {'fraction': frac, 'expected': p}
+    out['position_inside_sigma'] = inside
+    out['per_sample'] = {'nees_6dof': nees6, 'nees_position': nees3, 'rank': ranks}
+    return out
