@@ -42,3 +42,6 @@ RECORDED_TYPES = {
 
 #: Diagnostic status name published by fk_node.
 FK_DIAGNOSTIC_NAME = 'cdpr_fk: solver'
+
+# fk_node output: the pose with its first-order covariance (relative)
+PLATFORM_POSE_WITH_COVARIANCE = 'platform_pose_with_covariance'

@@ -22,6 +22,7 @@ from typing import Callable
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, WrenchStamped
+from geometry_msgs.msg import PoseWithCovarianceStamped
 from sensor_msgs.msg import JointState
 
 from cdpr_msgs_py import conversions as cv
@@ -60,6 +61,20 @@ PARAMETERS = {
                          "'rclpy' (rclpy.spin)"),
 }
 
+
+#: Uncertainty parameters (declared by FkNode._declare_uncertainty_parameters, dynamic
+#: typing: length_std takes one value or one per cable): name -> (default, description).
+UNCERTAINTY_PARAMETERS = {
+    'uncertainty.length_std': (1.0e-4, 'Standard deviation of each measured undeformed cable '
+                                       'length (m): one value for every cable or one per cable '
+                                       'in the robot file order; default 1.0e-4'),
+    'uncertainty.wrench_std': ([0.1, 0.01], 'Standard deviation of each component of the wrench '
+                                            'input: [force (N), torque (N m)] or 6 values '
+                                            '[fx, fy, fz, tx, ty, tz]; default [0.1, 0.01]'),
+    'uncertainty.include_model_parameters': (False, 'Add the model-parameter covariance of a '
+                                                    'calibrated robot file to the covariance '
+                                                    '(bool); default false'),
+}
 
 class ConfigError(ValueError):
     """A parameter value the node cannot run with (reported in one line)."""
@@ -182,6 +197,7 @@ class FkProcessor:
         self.last_accepted = None                    # (FKResult, undeformed lengths, wrench)
         self.last_error = ''
         self.last_stamp_ns: int | None = None
+        self._init_uncertainty()
 
     # ------------------------------------------------------------- inputs
     def handle_wrench(self, msg: WrenchStamped) -> bool:
@@ -221,6 +237,7 @@ class FkProcessor:
         cv.pose_to_pose_stamped(result.pose, stamp, out=self.pose_msg)
         cv.tensions_to_joint_state(self.cable_names, tensions, result.elongated_lengths, stamp,
                                    out=self.tension_msg)
+        self._update_covariance(result, lengths)
         self.messages_out += 1
         return self.pose_msg, self.tension_msg
 
@@ -365,6 +382,7 @@ class FkProcessor:
         for status, count in sorted(self.failed.items()):
             values.append((f'failed {status}', str(count)))
         values.append(('stale wrench', str(stale).lower()))
+        values.extend(self._uncertainty_diagnostics())
         st.values = [KeyValue(key=k, value=v) for k, v in values]
 
         level, message = DiagnosticStatus.OK, 'ok'
@@ -385,6 +403,96 @@ class FkProcessor:
         st.message = message
         return st
 
+
+    # ------------------------------------------------------------- uncertainty
+    # (issue 11) platform_pose_with_covariance: first-order covariance per accepted
+    # message, cdpr_fk.uncertainty; the message shares pose_msg's header and pose.
+    def _init_uncertainty(self) -> None:
+        self.pose_cov_msg = cv.make_pose_with_covariance_template(self.pose_msg)
+        self.covariance = None
+        self.covariance_ok = False          # the last accepted message has a covariance
+        self.covariances_out = 0
+        self.covariance_failed = 0
+        self._parameter_jacobian = None
+        self.configure_uncertainty(UNCERTAINTY_PARAMETERS['uncertainty.length_std'][0],
+                                   UNCERTAINTY_PARAMETERS['uncertainty.wrench_std'][0])
+
+    def configure_uncertainty(self, length_std, wrench_std, parameter_covariance=None,
+                              parameter_jacobian=None) -> None:
+        """
+        Set the input noise of the covariance (ConfigError naming the parameter if bad).
+
+        ``length_std`` m (one value or one per cable), ``wrench_std`` [N, N m]
+        (2 or 6 values). ``parameter_covariance`` (P, P) with
+        ``parameter_jacobian(pose, tensions, lengths, wrench) -> (m+6, P)``
+        adds the model-parameter term (cdpr_fk.uncertainty).
+        """
+        from cdpr_fk.uncertainty import CovarianceEstimator
+        try:
+            est = CovarianceEstimator(self.model, length_std, wrench_std, parameter_covariance)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(str(exc)) from None
+        self._parameter_jacobian = parameter_jacobian if parameter_covariance is not None else None
+        # the kernel writes straight into the message's 36 doubles (row-major 6x6 view)
+        field = self.pose_cov_msg.pose.covariance
+        view = field.reshape(6, 6) if isinstance(field, np.ndarray) else None
+        self._covariance_in_message = view is not None and np.shares_memory(view, field)
+        if self._covariance_in_message:
+            est.pose_covariance = view
+        self.covariance = est
+        # compile or load the kernel for the array types of the message path now
+        pose = np.zeros(6)
+        pose[2] = float(np.mean(self.model.exit_points[:, 2])) - 1.0
+        m = self.model.num_cables
+        est.compute(pose, np.ones(m), np.ones(m), None)
+        est.compute(pose, np.ones(m), np.ones(m), np.zeros(6))
+
+    def _update_covariance(self, result, lengths) -> None:
+        est = self.covariance
+        if est is None:
+            self.covariance_ok = False
+            return
+        try:
+            jac = (None if self._parameter_jacobian is None else
+                   self._parameter_jacobian(result.pose, result.tensions, lengths, self.wrench))
+            ok = est.compute(result.pose, result.tensions, lengths, self.wrench, jac)
+        except Exception as exc:  # the covariance must never cost the pose
+            ok = False
+            self.last_error = f'covariance: {type(exc).__name__}: {exc}'
+        self.covariance_ok = bool(ok)
+        if ok:
+            if not self._covariance_in_message:
+                cv.covariance_to_message(est.pose_covariance, self.pose_cov_msg)
+            self.covariances_out += 1
+        else:
+            self.covariance_failed += 1
+            self._log('warn', 'covariance', 'no covariance published: the Jacobian at the '
+                                            'solution is singular or not finite')
+
+    def _uncertainty_diagnostics(self) -> list:
+        """Key/value pairs: covariance counts, tension stds, FK conditioning (last pose)."""
+        values = [('covariances out', str(self.covariances_out)),
+                  ('covariance failed', str(self.covariance_failed))]
+        est = self.covariance
+        if est is None or self.last_accepted is None:
+            return values
+        try:
+            from cdpr_fk.uncertainty import conditioning
+            acc, la, w = self.last_accepted
+            if self.covariance_ok:
+                std = np.sqrt(np.clip(np.diag(est.tension_covariance), 0.0, None))
+                pstd = np.sqrt(np.clip(np.diag(est.pose_covariance), 0.0, None))
+                values.append(('position std max (mm)', f'{pstd[:3].max() * 1e3:.4g}'))
+                values.append(('rotation std max (deg)', f'{math.degrees(pstd[3:].max()):.4g}'))
+                for name, s in zip(self.cable_names, std):
+                    values.append((f'tension std {name} (N)', f'{s:.4g}'))
+            cond = conditioning(self.model, acc.pose, acc.tensions, la, w)
+            values.append(('conditioning position (m/m)', f'{cond.position:.4g}'))
+            values.append(('conditioning rotation (rad/m)', f'{cond.rotation:.4g}'))
+            values.append(('conditioning tension (N/m)', f'{cond.tension:.4g}'))
+        except Exception as exc:  # diagnostics must never fail
+            values.append(('uncertainty error', f'{type(exc).__name__}: {exc}'))
+        return values
 
 # ----------------------------------------------------------------------- node
 def _make_node_class():
@@ -443,6 +551,7 @@ def _make_node_class():
                 robot, solver=p['solver'], solver_settings=settings, mu=float(p['ufknn.mu']),
                 initial_pose=initial, cold_start_after_failures=int(p['cold_start_after_failures']),
                 stale_wrench_timeout=float(p['stale_wrench_timeout']), log=self._log)
+            self._declare_uncertainty_parameters()
             # compile or load the numba kernels now, not on the first message
             from cdpr_fk.solvers import warm_up
             warm_up_s = warm_up(self.processor.model)
@@ -461,6 +570,9 @@ def _make_node_class():
                                                   event_callbacks=pub_events)
             self.tension_pub = self.create_publisher(JointState, topics.CABLE_TENSIONS, qos.OUTPUT,
                                                      event_callbacks=pub_events)
+            self.pose_cov_pub = self.create_publisher(
+                PoseWithCovarianceStamped, topics.PLATFORM_POSE_WITH_COVARIANCE, qos.OUTPUT,
+                event_callbacks=pub_events)
             self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)
             self._wrench_sub = self.create_subscription(WrenchStamped, topics.GRAVITY_WRENCH, self._on_wrench,
                                                         qos.WRENCH_INPUT, event_callbacks=sub_events)
@@ -477,6 +589,32 @@ def _make_node_class():
                 f"cdpr_fk ready: robot '{robot.name}' ({robot.num_cables} cables, {robot.source}), "
                 f"solver {p['solver']}, {initial_txt}, input {self.resolve_topic_name(topics.JOINT_STATES)}, "
                 f"kernels ready in {warm_up_s:.2f} s")
+
+        def _declare_uncertainty_parameters(self) -> None:
+            """Declare the uncertainty.* parameters and configure the processor's covariance."""
+            values = {}
+            for name, (default, text) in UNCERTAINTY_PARAMETERS.items():
+                self.declare_parameter(name, default, ParameterDescriptor(
+                    description=text, dynamic_typing=True))
+                values[name] = self.get_parameter(name).value
+            include = values['uncertainty.include_model_parameters']
+            if not isinstance(include, bool):
+                raise ConfigError('parameter uncertainty.include_model_parameters: expected true '
+                                  f'or false, got {include!r}')
+            try:
+                self.processor.configure_uncertainty(values['uncertainty.length_std'],
+                                                     values['uncertainty.wrench_std'])
+            except ConfigError as exc:
+                raise ConfigError(f'parameter {exc}') from None
+            if include:
+                # The calibrated robot file's parameter covariance and the parameter
+                # Jacobian (cdpr_fk.parameters) are wired in here once they exist.
+                cov = getattr(self.processor.robot, 'parameter_covariance', None)
+                if cov is None:
+                    self.get_logger().info(
+                        'uncertainty.include_model_parameters is true but the robot file '
+                        'carries no parameter covariance: the covariance holds the length '
+                        'and wrench noise only')
 
         def _log(self, level: str, key: str, text: str) -> None:
             # one logger object per key: rclpy throttles per logger and call site
@@ -512,6 +650,8 @@ def _make_node_class():
             if out is not None:
                 self.pose_pub.publish(out[0])
                 self.tension_pub.publish(out[1])
+                if self.processor.covariance_ok:
+                    self.pose_cov_pub.publish(self.processor.pose_cov_msg)
 
         def _publish_diagnostics(self) -> None:
             msg = self._diag_msg
