@@ -59,3 +59,20 @@
     # latency tail at 1 kHz than rclpy.spin) or "rclpy" (rclpy.spin, the
     # general executor; use it if an rclpy release changes the wait-set API).
     executor: lean
+
+    # First-order covariance of platform_pose_with_covariance (see docs/uncertainty.md).
+    uncertainty:
+      # Standard deviation of each measured undeformed cable length (m): a list
+      # of one value for every cable, or of one per cable in the robot file's
+      # order. Default [1.0e-4] (0.1 mm). Keep it a list here (an override must
+      # have the type of this file's value), written with a decimal point
+      # (1.0e-4, not 1e-4, which YAML reads as a string).
+      length_std: [1.0e-4]
+      # Standard deviation of each component of the wrench input: [force (N),
+      # torque (N m)] for every axis, or 6 values [fx, fy, fz, tx, ty, tz].
+      # Default [0.1, 0.01]. [0.0, 0.0] = the wrench is exact (then, with fewer
+      # than 6 cables, the 6x6 covariance is singular: rank = number of cables).
+      wrench_std: [0.1, 0.01]
+      # Add the model-parameter covariance of a calibrated robot file (true/false).
+      # Without one in the robot file this only logs that it is absent. Default false.
+      include_model_parameters: false

@@ -74,9 +74,10 @@ def _params(name):
 
 def test_fk_node_yaml_matches_declared_parameters_and_defaults():
     flat = _params('fk_node.yaml')
-    declared = set(fk_node.PARAMETERS) | {'initial_pose'}
+    uncertainty = getattr(fk_node, 'UNCERTAINTY_PARAMETERS', {})
+    declared = set(fk_node.PARAMETERS) | set(uncertainty) | {'initial_pose'}
     assert set(flat) == declared
-    for name, (default, _) in fk_node.PARAMETERS.items():
+    for name, (default, _) in {**fk_node.PARAMETERS, **uncertainty}.items():
         assert flat[name] == default, name
     assert flat['initial_pose'] == []
     text = (PKG / 'config' / 'fk_node.yaml').read_text()

@@ -65,9 +65,10 @@ PARAMETERS = {
 #: Uncertainty parameters (declared by FkNode._declare_uncertainty_parameters, dynamic
 #: typing: length_std takes one value or one per cable): name -> (default, description).
 UNCERTAINTY_PARAMETERS = {
-    'uncertainty.length_std': (1.0e-4, 'Standard deviation of each measured undeformed cable '
-                                       'length (m): one value for every cable or one per cable '
-                                       'in the robot file order; default 1.0e-4'),
+    'uncertainty.length_std': ([1.0e-4], 'Standard deviation of each measured undeformed cable '
+                                         'length (m): a list of one value for every cable or one '
+                                         'per cable in the robot file order (a plain number is '
+                                         'accepted too); default [1.0e-4]'),
     'uncertainty.wrench_std': ([0.1, 0.01], 'Standard deviation of each component of the wrench '
                                             'input: [force (N), torque (N m)] or 6 values '
                                             '[fx, fy, fz, tx, ty, tz]; default [0.1, 0.01]'),
@@ -606,6 +607,10 @@ def _make_node_class():
                                                      values['uncertainty.wrench_std'])
             except ConfigError as exc:
                 raise ConfigError(f'parameter {exc}') from None
+            est = self.processor.covariance
+            self.get_logger().info(
+                f'platform_pose_with_covariance: length std {est.length_std.tolist()} m, '
+                f'wrench std {est.wrench_std.tolist()} [N, N m]')
             if include:
                 # The calibrated robot file's parameter covariance and the parameter
                 # Jacobian (cdpr_fk.parameters) are wired in here once they exist.
