@@ -336,3 +336,63 @@ def tensions_by_name(names: Sequence[str], values: Sequence[float],
     """Values ordered as ``cable_names`` (NaN for a cable that is missing)."""
     d = dict(zip(names, values))
     return np.array([float(d.get(n, np.nan)) for n in cable_names])
+
+
+# ---------------------------------------------------------------------------
+# covariance scoring (platform_pose_with_covariance, issue 11)
+def write_covariance_figure(report_dir: str | Path, stamps, est_poses, true_poses,
+                            covariances, filename: str = 'covariance_nees.png') -> Path | None:
+    """
+    Write the NEES figure: per-sample NEES (6-DOF, position) and the sigma-ellipsoid fractions.
+
+    Inputs as :func:`cdpr_fk.uncertainty.covariance_summary` with ``stamps``
+    (N,) s. Returns the path, or None without samples.
+    """
+    from scipy.stats import chi2
+
+    from .uncertainty import CHI2_3_INSIDE, nees_scores, pose_errors
+    if len(stamps) == 0:
+        return None
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    scores = nees_scores(pose_errors(est_poses, true_poses), covariances)
+    if scores['samples'] == 0:
+        return None
+    per = scores['per_sample']
+    good = np.isfinite(np.asarray(est_poses, float)).all(axis=1)
+    t = np.asarray(stamps, float)
+    t = (t - t[0])[good] if len(t) else t
+    fig, axs = plt.subplots(1, 3, figsize=(12, 3.6), gridspec_kw={'width_ratios': [2, 2, 1]})
+    for ax, key, title in ((axs[0], 'nees_6dof', '6-DOF NEES (pseudo-inverse)'),
+                           (axs[1], 'nees_position', 'position NEES (3 DOF)')):
+        dof = per['rank'] if key == 'nees_6dof' else np.full(len(per[key]), 3)
+        ax.semilogy(t[:len(per[key])], np.maximum(per[key], 1e-6), '.', ms=2, alpha=0.5,
+                    label='per sample')
+        k = int(np.round(np.median(dof)))
+        ax.axhline(scores[key]['mean'], color='k', lw=1.2,
+                   label=f"mean {scores[key]['mean']:.2f}")
+        ax.axhline(k, color='g', ls='--', lw=1.0, label=f'expected {k}')
+        ax.axhline(chi2.ppf(0.975, k), color='r', ls=':', lw=1.0, label='97.5 % of chi2')
+        ax.set_xlabel('time (s)')
+        ax.set_title(title)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7, loc='upper right')
+    inside = scores['position_inside_sigma']
+    labels = list(inside)
+    got = [100 * (inside[k]['fraction'] or 0.0) for k in labels]
+    want = [100 * CHI2_3_INSIDE[int(k[0])] for k in labels]
+    x = np.arange(len(labels))
+    axs[2].bar(x - 0.2, got, 0.4, label='observed')
+    axs[2].bar(x + 0.2, want, 0.4, label='chi2(3)')
+    axs[2].set_xticks(x, [k.replace('_', ' ') for k in labels])
+    axs[2].set_ylabel('position errors inside (%)')
+    axs[2].set_ylim(0, 105)
+    axs[2].legend(fontsize=7, loc='upper left')
+    axs[2].grid(True, alpha=0.3, axis='y')
+    p = Path(report_dir) / filename
+    fig.tight_layout()
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p

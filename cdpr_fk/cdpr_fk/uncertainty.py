@@ -493,3 +493,35 @@ def nees_scores(errors, covariances, rank_tolerance: float = 1e-9,
     out['position_inside_sigma'] = inside
     out['per_sample'] = {'nees_6dof': nees6, 'nees_position': nees3, 'rank': ranks}
     return out
+
+
+def covariance_summary(est_poses, true_poses, covariances, confidence: float = 0.95) -> dict:
+    """
+    Return the JSON-ready covariance score of estimates against ground truth.
+
+    ``est_poses``, ``true_poses`` (N, 6) [x, y, z, roll, pitch, yaw] (m, rad),
+    ``covariances`` (N, 6, 6) as published (x, y, z, rotations about the
+    fixed axes). The keys of :func:`nees_scores` without the per-sample
+    arrays, plus the mean published standard deviations (mm, deg) and the
+    RMS errors in the same coordinates.
+    """
+    errors = pose_errors(est_poses, true_poses)
+    scores = nees_scores(errors, covariances, confidence=confidence)
+    scores.pop('per_sample', None)
+    c = np.asarray(covariances, dtype=float).reshape(-1, 6, 6)
+    if len(c):
+        std = np.sqrt(np.clip(np.diagonal(c, axis1=1, axis2=2), 0.0, None))
+        scale = np.array([1e3, 1e3, 1e3, 180 / np.pi, 180 / np.pi, 180 / np.pi])
+        scores['std_mean'] = dict(zip(
+            ('x_mm', 'y_mm', 'z_mm', 'rot_x_deg', 'rot_y_deg', 'rot_z_deg'),
+            (std.mean(axis=0) * scale).tolist()))
+        good = np.isfinite(errors).all(axis=1)
+        scores['error_rms'] = dict(zip(
+            ('x_mm', 'y_mm', 'z_mm', 'rot_x_deg', 'rot_y_deg', 'rot_z_deg'),
+            (np.sqrt(np.mean(errors[good] ** 2, axis=0)) * scale).tolist()
+            if good.any() else [None] * 6))
+    scores['coordinates'] = ('x, y, z (m); rotation about the fixed base X, Y, Z axes (rad) '
+                             'of R_est R_true^T')
+    scores['method'] = ('6-DOF NEES e^T C^+ e with the pseudo-inverse; expected value = rank '
+                        'of C per sample; position NEES from the 3x3 block (expected 3)')
+    return scores

@@ -66,6 +66,7 @@ class Collector:
         self.cable_names = tuple(cable_names) if cable_names else None
         self.model = model
         self.counts = {'fk_pose': 0, 'fk_tensions': 0, 'gt_pose': 0, 'gt_tensions': 0}
+        self.covariances: dict[int, np.ndarray] = {}   # FK stamp -> (6, 6) published covariance
 
     def _names(self, names) -> None:
         if self.cable_names is None and names:
@@ -125,6 +126,44 @@ class Collector:
                               est_tensions=est_t, true_tensions=tru_t,
                               est_lengths=est_l, true_lengths=tru_l)
 
+    # ---- platform_pose_with_covariance (issue 11): NEES against the ground truth
+    def fk_pose_covariance(self, stamp_ns: int, covariance: np.ndarray) -> None:
+        """Store a published covariance (6, 6); it is paired with the FK pose of its stamp."""
+        self.counts['fk_pose_covariance'] = self.counts.get('fk_pose_covariance', 0) + 1
+        self.covariances[int(stamp_ns)] = np.asarray(covariance, dtype=float).reshape(6, 6)
+
+    def covariance_samples(self):
+        """(stamps s (K,), estimates (K, 6), truths (K, 6), covariances (K, 6, 6)) of the pose pairs with a covariance."""
+        keys = sorted(self.covariances)
+        stamps, est, tru, covs = [], [], [], []
+        for stamp, e, t in sorted(self.pose_pairs, key=lambda r: r[0]):
+            k = self._find(keys, stamp) if keys else None
+            if k is not None:
+                stamps.append(stamp * 1e-9)
+                est.append(e)
+                tru.append(t)
+                covs.append(self.covariances[k])
+        return (np.array(stamps), np.array(est).reshape(-1, 6), np.array(tru).reshape(-1, 6),
+                np.array(covs).reshape(-1, 6, 6))
+
+    def covariance_summary(self) -> dict | None:
+        """NEES and sigma-ellipsoid scores (cdpr_fk.uncertainty), None without covariances."""
+        if not self.covariances:
+            return None
+        from cdpr_fk.uncertainty import covariance_summary
+        _, est, tru, covs = self.covariance_samples()
+        out = covariance_summary(est, tru, covs)
+        out['covariances_received'] = len(self.covariances)
+        return out
+
+    def write_covariance_figure(self, report_dir):
+        """Write covariance_nees.png if covariances arrived; its file name or None."""
+        if not self.covariances:
+            return None
+        stamps, est, tru, covs = self.covariance_samples()
+        p = report.write_covariance_figure(report_dir, stamps, est, tru, covs)
+        return None if p is None else p.name
+
     def _find(self, keys, stamp):
         i = bisect.bisect_left(keys, stamp - self.tol_ns)
         best = None
@@ -142,11 +181,40 @@ class Collector:
             'messages_received': dict(self.counts),
             'stamp_tolerance_s': self.tol_ns * 1e-9,
         }
+        info['covariance'] = self.covariance_summary()
         if extra:
             info.update(extra)
         return report.compute_summary(
             s, unmatched_fk=self.poses.unmatched_a, unmatched_ground_truth=self.poses.unmatched_b,
             load_cells_seen=self.counts['gt_tensions'] > 0, extra=info)
+
+
+def _subscribe_covariance(node, col: Collector, qos_profile, touch) -> None:
+    """Subscribe platform_pose_with_covariance (relative) into ``col``."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    from cdpr_msgs_py import conversions as conv
+    from cdpr_msgs_py import topics
+
+    def on_pose_covariance(msg):
+        touch()
+        _, cov = conv.pose_with_covariance_to_arrays(msg)
+        col.fk_pose_covariance(conv.stamp_to_ns(msg.header.stamp), cov)
+
+    node.create_subscription(PoseWithCovarianceStamped, topics.PLATFORM_POSE_WITH_COVARIANCE,
+                             on_pose_covariance, qos_profile)
+
+
+def _add_covariance_figure(col: Collector, report_dir, summary: dict, log) -> None:
+    """Write the NEES figure into report_dir and name it in summary['covariance']."""
+    if summary.get('covariance') is None:
+        return
+    try:
+        Path(report_dir).mkdir(parents=True, exist_ok=True)
+        summary['covariance']['figure'] = col.write_covariance_figure(report_dir)
+    except Exception as exc:  # a figure must not cost the report
+        log.warning(f'covariance figure not written: {type(exc).__name__}: {exc}')
+        summary['covariance']['figure'] = None
 
 
 def main(args=None) -> int:
@@ -239,6 +307,7 @@ def main(args=None) -> int:
     node.create_subscription(JointState, topics.CABLE_TENSIONS, on_fk_tensions, q)
     node.create_subscription(PoseStamped, topics.LASER_TRACKER_POSE, on_gt_pose, q)
     node.create_subscription(JointState, topics.LOAD_CELLS_TENSIONS, on_gt_tensions, q)
+    _subscribe_covariance(node, col, q, touch)
 
     def check_done():
         now = time.monotonic()
@@ -267,6 +336,7 @@ def main(args=None) -> int:
     code = 0
     try:
         summary = col.summary({'robot_description': robot_path or None})
+        _add_covariance_figure(col, report_dir, summary, log)
         try:
             paths = report.write_report(report_dir, col.samples(), summary)
         except OSError as exc:
