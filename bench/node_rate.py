@@ -82,7 +82,7 @@ def receiver(out_path: str) -> None:
     """
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
-    from geometry_msgs.msg import PoseStamped
+    from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     rclpy.init()
@@ -100,18 +100,26 @@ def receiver(out_path: str) -> None:
                 diagnostics.append({kv.key: kv.value for kv in status.values})
 
     pose_sub = node.create_subscription(PoseStamped, "/cdpr/platform_pose", on_pose, qos)
+    cov_stamps = []
+
+    def on_covariance(msg):
+        cov_stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+
+    cov_sub = node.create_subscription(PoseWithCovarianceStamped, "/cdpr/platform_pose_with_covariance",
+                                       on_covariance, qos)
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
     try:
         if RECEIVER_LOOP == "lean":
             # the receiver shares CPU 0 with the publisher: the lighter its
             # loop, the less of its own overhead ends up in the latencies
             from cdpr_fk.nodes import lean_spin
-            lean_spin.spin(node, {pose_sub: on_pose})
+            lean_spin.spin(node, {pose_sub: on_pose, cov_sub: on_covariance})
         else:
             rclpy.spin(node)
     except KeyboardInterrupt:
         pass
-    Path(out_path).write_text(json.dumps({"stamps": stamps, "times": times, "diagnostics": diagnostics}))
+    Path(out_path).write_text(json.dumps({"stamps": stamps, "times": times, "diagnostics": diagnostics,
+                                          "covariance_stamps": cov_stamps}))
 
 
 def echo_node() -> None:
@@ -232,6 +240,7 @@ def run_rate(rate_hz: float, seconds: float, args, extra_params=(), echo=False) 
     return {
         "rate_hz": rate_hz, "messages_sent": len(msgs), "poses_received": int(len(lat)),
         "published_fraction": float(len(lat) / max(len(msgs), 1)),
+        "covariances_received": len(set(data.get("covariance_stamps", [])) & set(int(k) for k in keys)),
         "latency_ms": {"p50": float(np.percentile(lat, 50)) if len(lat) else None,
                        "p99": float(np.percentile(lat, 99)) if len(lat) else None,
                        "max": float(lat.max()) if len(lat) else None},
@@ -257,6 +266,8 @@ def main(argv=None):
                         help="do not pin fk_node to CPU 1 and the benchmark's processes to CPU 0")
     parser.add_argument("--baseline-only", action="store_true",
                         help="only measure the rclpy echo baseline at 1 kHz and add it to the results")
+    parser.add_argument("--covariance-only", action="store_true",
+                        help="only fk_node at 1 kHz, counting poses and covariances -> node_rate_covariance.*")
     parser.add_argument("--receiver", help=argparse.SUPPRESS)
     parser.add_argument("--echo-node", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -265,6 +276,8 @@ def main(argv=None):
     if args.echo_node:
         return echo_node()
     command = "python bench/node_rate.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    if args.covariance_only:
+        return covariance_run(args, command)
     baseline = {"command": command, **run_rate(1000.0, args.seconds, args, echo=True)}
     print(json.dumps(baseline), flush=True)
     if args.baseline_only:
@@ -300,6 +313,27 @@ def main(argv=None):
         print(json.dumps(r), flush=True)
     (out / "node_rate.json").write_text(json.dumps(results, indent=2) + "\n")
     write_markdown(results, out)
+
+
+def covariance_run(args, command: str) -> None:
+    """fk_node at 1 kHz with platform_pose_with_covariance: poses and covariances received."""
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    r = run_rate(1000.0, args.seconds, args)
+    r["covariance_fraction"] = r["covariances_received"] / max(r["messages_sent"], 1)
+    results = {"machine": f"{platform.processor() or platform.machine()}; {os.cpu_count()} cores",
+               "command": command, "pinned": bool(args.pin), "run": r}
+    (out / "node_rate_covariance.json").write_text(json.dumps(results, indent=2) + "\n")
+    lat, st = r["latency_ms"], r["solve_time_ms"]
+    lines = ["# fk_node at 1 kHz with the covariance on\n", f"Command: `{command}`  ",
+             f"Machine: {results['machine']}\n",
+             "| rate Hz | sent | poses | covariances | latency p50 / p99 / max ms | solve p50 / p99 ms | CPU (1 core) |",
+             "|---|---|---|---|---|---|---|",
+             f"| {r['rate_hz']:.0f} | {r['messages_sent']} | {100 * r['published_fraction']:.2f} % | "
+             f"{100 * r['covariance_fraction']:.2f} % | {lat['p50']:.3f} / {lat['p99']:.3f} / {lat['max']:.3f} | "
+             f"{st['p50']} / {st['p99']} | {100 * r['cpu_fraction_of_one_core']:.0f} % |"]
+    (out / "node_rate_covariance.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
 
 
 def write_markdown(results: dict, out: Path) -> None:
