@@ -20,7 +20,7 @@ from cdpr_fk.solvers import newton_solve
 ROBOT_FILES = sorted((Path(unc.__file__).parent / 'robots').glob('*.yaml'))
 LENGTH_STD = 1e-4            # m: 0.1 mm, a realistic winch
 WRENCH_STD = (0.1, 0.01)     # N, N m
-SAMPLES = 1000
+SAMPLES = 2000             # std sampling error ~1.6 % (1 sigma); 1000 gives ~2.2 %
 
 
 def _model(path):
@@ -70,7 +70,7 @@ def _agreement(predicted: unc.Uncertainty, errors):
 @pytest.mark.parametrize('robot_file', ROBOT_FILES, ids=[p.stem for p in ROBOT_FILES])
 @pytest.mark.parametrize('mode', ['wrench_input', 'gravity'])
 def test_monte_carlo_matches_first_order(robot_file, mode):
-    """Every std within 10 %, the pose covariance within 15 % (Frobenius), 1000 draws per pose."""
+    """Every std within 10 %, the pose covariance within 15 % (Frobenius), 2000 draws per pose."""
     model = _model(robot_file)
     for j, (pose, t, la) in enumerate(_poses(model)):
         if mode == 'wrench_input':        # explicit wrench, noisy lengths and wrench
