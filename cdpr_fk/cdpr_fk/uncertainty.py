@@ -145,6 +145,13 @@ def _covariance_kernel(pose, tensions, lengths_hat, wrench_n, use_com, params, n
     return ok
 
 
+def _as_floats(values, name: str, unit: str) -> np.ndarray:
+    try:
+        return np.atleast_1d(np.asarray(values, dtype=float)).ravel()
+    except (TypeError, ValueError):
+        raise ValueError(f'{name}: expected numbers ({unit}), got {values!r}') from None
+
+
 def expand_length_std(length_std, num_cables: int, cable_names=None) -> np.ndarray:
     """
     Return the length standard deviations (m,) in m from a scalar or one value per cable.
@@ -152,7 +159,7 @@ def expand_length_std(length_std, num_cables: int, cable_names=None) -> np.ndarr
     Raises ValueError naming the field (and the cable) for a wrong count or a
     negative / non-finite value.
     """
-    values = np.atleast_1d(np.asarray(length_std, dtype=float)).ravel()
+    values = _as_floats(length_std, 'uncertainty.length_std', 'm')
     if values.size == 1:
         values = np.full(num_cables, values[0])
     if values.size != num_cables:
@@ -172,7 +179,7 @@ def expand_wrench_std(wrench_std) -> np.ndarray:
 
     Accepts 2 values [force N, torque N m] (the same for every axis) or 6.
     """
-    values = np.atleast_1d(np.asarray(wrench_std, dtype=float)).ravel()
+    values = _as_floats(wrench_std, 'uncertainty.wrench_std', '[N, N m]')
     if values.size == 2:
         values = np.repeat(values, 3)
     if values.size != 6:

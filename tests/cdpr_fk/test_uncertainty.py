@@ -219,6 +219,8 @@ def test_per_cable_length_std_and_two_or_six_wrench_values():
         unc.expand_wrench_std([1.0, 2.0, 3.0])
     with pytest.raises(ValueError, match='wrench_std'):
         unc.expand_wrench_std([np.nan, 1.0])
+    with pytest.raises(ValueError, match=r'length_std: expected numbers \(m\)'):
+        unc.expand_length_std(['a'], m)
 
 
 def test_parameter_term_equals_the_same_noise_as_an_input():
