@@ -128,9 +128,9 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / 'covariance.json').write_text(json.dumps(results, indent=2) + '\n')
     lines = ['# Covariance cost per message (in-process, FkProcessor)', '',
-             f"Command: `.venv/bin/{results['command'].strip()}`  ",
-             f"Machine: {results['machine']}, Python {results['python']}, "
-             f"{results['date_utc']} UTC. Dense spiral at 1 kHz, 0.25 m/s, warm-started.", '',
+             'Command: `.venv/bin/' + results['command'].strip() + '`  ',
+             'Machine: ' + results['machine'] + ', Python ' + results['python'] + ', '
+             + results['date_utc'] + ' UTC. Dense spiral at 1 kHz, 0.25 m/s, warm-started.', '',
              '| robot | m | solver | solve p50 / p99 (us) | covariance p50 / p99 (us) | '
              'handle with / without covariance p50 (us) |',
              '|---|---|---|---|---|---|']

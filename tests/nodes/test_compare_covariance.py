@@ -1,7 +1,7 @@
 """
 compare_node's covariance score: the Collector on known data, then a real node.
 
-Errors are drawn from the very covariance that is "published", so the NEES
+Errors are drawn from the very covariance that is published, so the NEES
 must match its expected value; a covariance claimed 4x too small must not.
 """
 import json

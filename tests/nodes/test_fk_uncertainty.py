@@ -84,11 +84,13 @@ def test_node_publishes_covariance_with_every_pose_and_rejects_bad_parameters():
         proc = start_node('fk_node', ['--ros-args', '-r', '__ns:=/cdpr', '--params-file',
                                       str(PARAMS), '-p', 'solver:=newton',
                                       '-p', 'diagnostics_period:=0.2',
-                                      '-p', 'uncertainty.length_std:=[1.0e-4, 2.0e-4, 1.0e-4, 3.0e-4]',
+                                      '-p',
+                                      'uncertainty.length_std:=[1.0e-4, 2.0e-4, 1.0e-4, 3.0e-4]',
                                       '-p', 'uncertainty.wrench_std:=[0.0, 0.0]'], env=env)
         with ros_client() as (node, spin):
             poses, covs, diags = [], [], []
-            node.create_subscription(PoseStamped, '/cdpr/platform_pose', poses.append, qos.OUTPUT)
+            node.create_subscription(PoseStamped, '/cdpr/platform_pose', poses.append,
+                                     qos.OUTPUT)
             node.create_subscription(PoseWithCovarianceStamped,
                                      '/cdpr/platform_pose_with_covariance', covs.append, qos.OUTPUT)
             node.create_subscription(DiagnosticArray, '/diagnostics', diags.append,
@@ -116,10 +118,11 @@ def test_node_publishes_covariance_with_every_pose_and_rejects_bad_parameters():
                                         [1e-4, 2e-4, 1e-4, 3e-4], [0.0, 0.0])
             np.testing.assert_allclose(cov, want.pose_covariance, rtol=1e-4,
                                        atol=1e-6 * want.pose_covariance.max())
-            assert np.linalg.matrix_rank(cov, tol=1e-9 * cov.max()) == 4    # 4 cables, exact wrench
+            # 4 cables, exact wrench: rank 4
+            assert np.linalg.matrix_rank(cov, tol=1e-9 * cov.max()) == 4
 
-        proc = start_node('fk_node', ['--ros-args', '-p', 'uncertainty.length_std:=[1.0e-4, 1.0e-4]'],
-                          env=env)
+        proc = start_node('fk_node', ['--ros-args', '-p',
+                                      'uncertainty.length_std:=[1.0e-4, 1.0e-4]'], env=env)
         out, _ = proc.communicate(timeout=30)
         assert proc.returncode != 0
         lines = [ln for ln in out.splitlines() if ln.strip()]

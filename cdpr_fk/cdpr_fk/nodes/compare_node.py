@@ -133,7 +133,10 @@ class Collector:
         self.covariances[int(stamp_ns)] = np.asarray(covariance, dtype=float).reshape(6, 6)
 
     def covariance_samples(self):
-        """(stamps s (K,), estimates (K, 6), truths (K, 6), covariances (K, 6, 6)) of the pose pairs with a covariance."""
+        """(stamps s (K,), estimates (K, 6), truths (K, 6), covariances (K, 6, 6)) of the pairs.
+
+        Only the pose pairs whose FK stamp has a published covariance.
+        """
         keys = sorted(self.covariances)
         stamps, est, tru, covs = [], [], [], []
         for stamp, e, t in sorted(self.pose_pairs, key=lambda r: r[0]):
