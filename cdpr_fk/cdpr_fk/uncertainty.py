@@ -96,13 +96,16 @@ def _covariance_kernel(pose, tensions, lengths_hat, wrench_n, use_com, params, n
                 for j in range(k):
                     A[row, j] -= factor * A[col, j]
     if ok:
+        # back substitution row by row (contiguous rows of A: the inner loop vectorizes)
         for row in range(n - 1, -1, -1):
+            for c in range(row + 1, n):
+                f = M[row, c]
+                if f != 0.0:
+                    for j in range(k):
+                        A[row, j] -= f * A[c, j]
             inv = 1.0 / M[row, row]
             for j in range(k):
-                acc = A[row, j]
-                for c in range(row + 1, n):
-                    acc -= M[row, c] * A[c, j]
-                A[row, j] = acc * inv
+                A[row, j] *= inv
         # omega = E rpy' (kinetostatics.angular_velocity_map), applied to rows 3..5
         theta, psi = pose[4], pose[5]
         ct, st = math.cos(theta), math.sin(theta)
