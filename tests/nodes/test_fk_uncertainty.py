@@ -67,6 +67,29 @@ def test_processor_covariance_is_the_cores_at_the_published_solution():
     assert float(keys['conditioning rotation (rad/m)']) > 0
 
 
+def test_processor_parameter_term_hook():
+    """A parameter covariance with its Jacobian callable enters the published covariance."""
+    m = ROBOT.num_cables
+    F_theta = np.zeros((m + 6, m))
+    F_theta[:m, :m] = np.eye(m) / MODEL.r        # theta = length offsets: same as length noise
+    calls = []
+
+    def jacobian(pose, tensions, lengths, wrench):
+        calls.append(1)
+        return F_theta
+
+    p = FkProcessor(ROBOT, solver='newton')
+    p.configure_uncertainty(0.0, [0.0, 0.0], parameter_covariance=1e-8 * np.eye(m),
+                            parameter_jacobian=jacobian)
+    out = p.handle_joint_state(js(positions(2), 1))
+    assert out is not None and p.covariance_ok and calls
+    res = p.last_result
+    want = solution_uncertainty(MODEL, res.pose, res.tensions, PATH.undeformed_lengths[2], None,
+                                1e-4, [0.0, 0.0])
+    _, cov = cv.pose_with_covariance_to_arrays(p.pose_cov_msg)
+    np.testing.assert_allclose(cov, want.pose_covariance, rtol=1e-9, atol=1e-22)
+
+
 def test_bad_uncertainty_settings_are_one_clear_error():
     p = FkProcessor(ROBOT, solver='newton')
     with pytest.raises(ConfigError, match=r'length_std: expected 1 or 4'):
@@ -86,7 +109,9 @@ def test_node_publishes_covariance_with_every_pose_and_rejects_bad_parameters():
                                       '-p', 'diagnostics_period:=0.2',
                                       '-p',
                                       'uncertainty.length_std:=[1.0e-4, 2.0e-4, 1.0e-4, 3.0e-4]',
-                                      '-p', 'uncertainty.wrench_std:=[0.0, 0.0]'], env=env)
+                                      '-p', 'uncertainty.wrench_std:=[0.0, 0.0]',
+                                      '-p', 'uncertainty.include_model_parameters:=true'],
+                          env=env)
         with ros_client() as (node, spin):
             poses, covs, diags = [], [], []
             node.create_subscription(PoseStamped, '/cdpr/platform_pose', poses.append,
@@ -108,6 +133,7 @@ def test_node_publishes_covariance_with_every_pose_and_rejects_bad_parameters():
                 assert wait_for(lambda: len(covs) > k and len(poses) > k, 5, spin)
         rc, out = stop_node(proc)
         assert rc == 0, out
+        assert 'carries no parameter covariance' in out, out
         for k in range(n):
             assert cv.stamp_to_ns(covs[k].header.stamp) == 10_000 + k
             assert covs[k].header.stamp == poses[k].header.stamp

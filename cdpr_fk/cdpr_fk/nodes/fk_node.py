@@ -620,6 +620,11 @@ def _make_node_class():
                         'uncertainty.include_model_parameters is true but the robot file '
                         'carries no parameter covariance: the covariance holds the length '
                         'and wrench noise only')
+                else:
+                    self.get_logger().warning(
+                        'uncertainty.include_model_parameters: the robot file carries a '
+                        'parameter covariance, but this build has no parameter Jacobian to '
+                        'use it with; the covariance holds the length and wrench noise only')
 
         def _log(self, level: str, key: str, text: str) -> None:
             # one logger object per key: rclpy throttles per logger and call site
