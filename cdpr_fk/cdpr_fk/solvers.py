@@ -572,6 +572,8 @@ def warm_up(model: KinetostaticModel | None = None) -> float:
                            np.zeros(3)])
     tensions = initial_tensions(model, pose)
     lengths = model.undeformed_lengths(pose, tensions)
+    from .uncertainty import CovarianceEstimator    # fk_node's per-message covariance kernel
+    CovarianceEstimator(model).compute(pose, tensions, lengths, None)
     for solver in (NewtonSolver(model), UFKNN(model, hidden_nodes=4),
                    UFKNN(model, hidden_nodes=4, optimizer="sgd", max_iterations=2)):
         solver.initialize(pose, tensions, lengths)
