@@ -535,3 +535,40 @@ def covariance_summary(est_poses, true_poses, covariances, confidence: float = 0
     scores['method'] = ('6-DOF NEES e^T C^+ e with the pseudo-inverse; expected value = rank '
                         'of C per sample; position NEES from the 3x3 block (expected 3)')
     return scores
+
+
+def calibrated_parameter_term(model: KinetostaticModel):
+    """
+    Return the model-parameter term of a calibrated robot file, or why there is none.
+
+    Returns ``(covariance (P, P), jacobian, '')`` where ``jacobian(pose,
+    tensions, undeformed_lengths, wrench) -> (m+6, P)`` is dF/dtheta at a
+    solution (:func:`cdpr_fk.parameters.residual_parameter_jacobian`, the
+    calibration's own parametrization), or ``(None, None, reason)``. The
+    parameters and their covariance come from the robot file's
+    ``calibration:`` record (``parameter_names`` with ``covariance``, else
+    the diagonal of ``standard_deviations``), as cdpr_calibrate writes it.
+    """
+    record = getattr(model.robot, 'calibration', None)
+    if not record:
+        return None, None, 'the robot file carries no calibration record'
+    names = record.get('parameter_names') or []
+    if record.get('covariance') is not None:
+        cov = np.asarray(record['covariance'], dtype=float)
+    elif record.get('standard_deviations') is not None:
+        cov = np.diag(np.asarray(record['standard_deviations'], dtype=float) ** 2)
+    else:
+        return None, None, 'the calibration record has no covariance or standard deviations'
+    if cov.shape != (len(names), len(names)) or not len(names):
+        return None, None, (f'calibration covariance of shape {cov.shape} does not match '
+                            f'{len(names)} parameter names')
+    try:
+        from .parameters import residual_parameter_jacobian
+    except ImportError:
+        return None, None, 'this build has no parameter Jacobian (cdpr_fk.parameters)'
+
+    def jacobian(pose, tensions, undeformed_lengths, wrench):
+        return residual_parameter_jacobian(model, names, pose, tensions, undeformed_lengths,
+                                           wrench)
+
+    return cov, jacobian, ''

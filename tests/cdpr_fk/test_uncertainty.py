@@ -350,3 +350,41 @@ def test_nees_of_simulated_noisy_encoders_is_consistent():
         bad.append(est_bad.pose_covariance.copy())
     sb = unc.nees_scores(unc.pose_errors(np.array(poses), truth.poses), np.array(bad))
     assert not sb['nees_6dof']['consistent'] and sb['nees_6dof']['mean'] > 12.0
+
+
+def test_calibrated_parameter_term_from_the_robot_files_record(monkeypatch):
+    """
+    The calibration record's covariance and the parameter Jacobian enter like an input noise.
+
+    cdpr_fk.parameters is replaced by a stand-in whose parameters are length
+    offsets (dF/dtheta = I / r in the length rows), so the answer is known.
+    """
+    import sys
+    import types
+    model = _model(ROBOT_FILES[0])
+    m = model.num_cables
+    pose, t, la = _poses(model)[0]
+    assert unc.calibrated_parameter_term(model)[0] is None      # packaged files: no record
+    names = [f'length_offset.{n}' for n in model.robot.cable_names]
+    seen = {}
+
+    def residual_parameter_jacobian(mdl, nm, pose_, tensions_, lengths_, wrench_):
+        seen['names'] = list(nm)
+        out = np.zeros((m + 6, m))
+        out[:m, :m] = np.eye(m) / mdl.r
+        return out
+
+    fake = types.ModuleType('cdpr_fk.parameters')
+    fake.residual_parameter_jacobian = residual_parameter_jacobian
+    monkeypatch.setitem(sys.modules, 'cdpr_fk.parameters', fake)
+    model.robot = types.SimpleNamespace(cable_names=model.robot.cable_names, calibration={
+        'parameter_names': names, 'standard_deviations': [LENGTH_STD] * m})
+    cov, jac, reason = unc.calibrated_parameter_term(model)
+    assert reason == '' and cov.shape == (m, m)
+    est = unc.CovarianceEstimator(model, 0.0, (0.0, 0.0), parameter_covariance=cov)
+    assert est.compute(pose, t, la, None, jac(pose, t, la, None))
+    want = unc.solution_uncertainty(model, pose, t, la, None, LENGTH_STD, (0.0, 0.0))
+    np.testing.assert_allclose(est.pose_covariance, want.pose_covariance, rtol=1e-10, atol=1e-22)
+    assert seen['names'] == names
+    model.robot.calibration['standard_deviations'] = [1.0]
+    assert 'does not match' in unc.calibrated_parameter_term(model)[2]

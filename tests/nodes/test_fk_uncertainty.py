@@ -133,7 +133,7 @@ def test_node_publishes_covariance_with_every_pose_and_rejects_bad_parameters():
                 assert wait_for(lambda: len(covs) > k and len(poses) > k, 5, spin)
         rc, out = stop_node(proc)
         assert rc == 0, out
-        assert 'carries no parameter covariance' in out, out
+        assert 'carries no calibration record' in out, out
         for k in range(n):
             assert cv.stamp_to_ns(covs[k].header.stamp) == 10_000 + k
             assert covs[k].header.stamp == poses[k].header.stamp

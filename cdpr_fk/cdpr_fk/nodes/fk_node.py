@@ -612,19 +612,22 @@ def _make_node_class():
                 f'platform_pose_with_covariance: length std {est.length_std.tolist()} m, '
                 f'wrench std {est.wrench_std.tolist()} [N, N m]')
             if include:
-                # The calibrated robot file's parameter covariance and the parameter
-                # Jacobian (cdpr_fk.parameters) are wired in here once they exist.
-                cov = getattr(self.processor.robot, 'parameter_covariance', None)
+                from cdpr_fk.uncertainty import calibrated_parameter_term
+                cov, jacobian, reason = calibrated_parameter_term(self.processor.model)
                 if cov is None:
                     self.get_logger().info(
-                        'uncertainty.include_model_parameters is true but the robot file '
-                        'carries no parameter covariance: the covariance holds the length '
-                        'and wrench noise only')
+                        f'uncertainty.include_model_parameters is true but {reason}: the '
+                        'covariance holds the length and wrench noise only')
                 else:
-                    self.get_logger().warning(
-                        'uncertainty.include_model_parameters: the robot file carries a '
-                        'parameter covariance, but this build has no parameter Jacobian to '
-                        'use it with; the covariance holds the length and wrench noise only')
+                    try:
+                        self.processor.configure_uncertainty(
+                            values['uncertainty.length_std'], values['uncertainty.wrench_std'],
+                            parameter_covariance=cov, parameter_jacobian=jacobian)
+                    except ConfigError as exc:
+                        raise ConfigError(f'robot_description calibration record: {exc}') from None
+                    self.get_logger().info(
+                        f'platform_pose_with_covariance includes the covariance of {len(cov)} '
+                        'calibrated model parameters')
 
         def _log(self, level: str, key: str, text: str) -> None:
             # one logger object per key: rclpy throttles per logger and call site
