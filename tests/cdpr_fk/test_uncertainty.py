@@ -388,3 +388,35 @@ def test_calibrated_parameter_term_from_the_robot_files_record(monkeypatch):
     assert seen['names'] == names
     model.robot.calibration['standard_deviations'] = [1.0]
     assert 'does not match' in unc.calibrated_parameter_term(model)[2]
+
+
+def test_parameter_term_matches_a_monte_carlo_of_perturbed_geometry():
+    """
+    Exit and anchor points drawn from their covariance, solved exactly: the parameter term agrees.
+
+    Uses the calibration's parameter Jacobian and parametrization
+    (cdpr_fk.parameters); skipped where that module is not part of the build.
+    """
+    parameters = pytest.importorskip('cdpr_fk.parameters')
+    from cdpr_fk.robot import packaged_robot_path
+    robot = load_robot(packaged_robot_path('craft_like_4c'))
+    model = KinetostaticModel(robot)
+    pose, t, la = _poses(model)[1]
+    names = parameters.parameter_names(robot, ('exit_point', 'anchor_point'))
+    std = np.where([n.split('.')[2] == 'exit_point' for n in names], 1e-3, 5e-4)   # m
+    cov_theta = np.diag(std ** 2)
+    F_theta = parameters.residual_parameter_jacobian(model, names, pose, t, la, None)
+    u = unc.solution_uncertainty(model, pose, t, la, None, 0.0, (0.0, 0.0),
+                                 parameter_jacobian=F_theta, parameter_covariance=cov_theta)
+    pset = parameters.ParameterSet(robot, names)
+    theta0 = pset.vector(robot)
+    rng = np.random.default_rng(4)
+    errors = np.empty((1000, 6 + model.num_cables))
+    for k in range(len(errors)):
+        perturbed = KinetostaticModel(pset.robot(theta0 + std * rng.standard_normal(len(std))))
+        y, r, _ = newton_solve(perturbed, la, None, pose, t)
+        assert r @ r < 1e-20
+        errors[k, :6] = unc.pose_errors(y[None, :6], pose[None])[0]
+        errors[k, 6:] = y[6:] - t
+    worst, frob = _agreement(u, errors)
+    assert worst < 0.10 and frob < 0.15, (worst, frob)
