@@ -76,6 +76,9 @@ UNCERTAINTY_PARAMETERS = {
                                                     'calibrated robot file to the covariance '
                                                     '(bool); default false'),
 }
+#: Messages between two evaluations of the model-parameter Jacobian (include_model_parameters).
+PARAMETER_JACOBIAN_EVERY = 20
+
 
 class ConfigError(ValueError):
     """A parameter value the node cannot run with (reported in one line)."""
@@ -434,6 +437,8 @@ class FkProcessor:
         except (TypeError, ValueError) as exc:
             raise ConfigError(str(exc)) from None
         self._parameter_jacobian = parameter_jacobian if parameter_covariance is not None else None
+        self._parameter_jacobian_value = None
+        self._parameter_age = 0
         # the kernel writes straight into the message's 36 doubles (row-major 6x6 view)
         field = self.pose_cov_msg.pose.covariance
         view = field.reshape(6, 6) if isinstance(field, np.ndarray) else None
@@ -454,8 +459,17 @@ class FkProcessor:
             self.covariance_ok = False
             return
         try:
-            jac = (None if self._parameter_jacobian is None else
-                   self._parameter_jacobian(result.pose, result.tensions, lengths, self.wrench))
+            jac = None
+            if self._parameter_jacobian is not None:
+                # dF/dtheta costs ~1 ms (36 parameters): refreshed every
+                # PARAMETER_JACOBIAN_EVERY messages, it moves little in between
+                self._parameter_age += 1
+                if self._parameter_jacobian_value is None \
+                        or self._parameter_age >= PARAMETER_JACOBIAN_EVERY:
+                    self._parameter_jacobian_value = self._parameter_jacobian(
+                        result.pose, result.tensions, lengths, self.wrench)
+                    self._parameter_age = 0
+                jac = self._parameter_jacobian_value
             ok = est.compute(result.pose, result.tensions, lengths, self.wrench, jac)
         except Exception as exc:  # the covariance must never cost the pose
             ok = False
