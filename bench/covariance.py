@@ -14,7 +14,7 @@ same messages once more with the covariance switched off
 
 Writes bench/results/covariance.{json,md}. Run:
 ``.venv/bin/python bench/covariance.py`` (options: ``--messages``,
-``--solvers``, ``--robots``).
+``--solvers``, ``--robots``, ``--repeats``).
 """
 from __future__ import annotations
 
@@ -111,18 +111,28 @@ def main(argv=None) -> int:
     parser.add_argument('--solvers', nargs='+', default=['ufknn', 'newton'])
     parser.add_argument('--robots', nargs='+',
                         default=['craft_like_4c', 'asymmetric_3c', 'craft_8c'])
+    parser.add_argument('--repeats', type=int, default=3,
+                        help='passes per robot and solver; the table shows the pass with the '
+                             'lowest whole-message p50 (the least disturbed on a shared machine)')
     parser.add_argument('--out', default=str(RESULTS))
     args = parser.parse_args(argv)
     from cdpr_fk.solvers import warm_up
     warm_up()
-    rows = [run(r, s, args.messages) for r in args.robots for s in args.solvers]
+    rows, passes = [], []
+    for r in args.robots:
+        for s in args.solvers:
+            runs = [run(r, s, args.messages) for _ in range(max(1, args.repeats))]
+            passes.append(runs)
+            rows.append(min(runs, key=lambda x: x['handle_with_covariance']['p50_us']))
     results = {
         'machine': f'{platform.processor() or platform.machine()}; {os.cpu_count()} cores',
         'python': sys.version.split()[0],
         'command': 'python bench/covariance.py ' + ' '.join(argv if argv is not None
                                                             else sys.argv[1:]),
         'date_utc': time.strftime('%Y-%m-%d %H:%M:%S', time.gmtime()),
+        'load_average_1min': os.getloadavg()[0],
         'rows': rows,
+        'all_passes': passes,
     }
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -130,7 +140,9 @@ def main(argv=None) -> int:
     lines = ['# Covariance cost per message (in-process, FkProcessor)', '',
              'Command: `.venv/bin/' + results['command'].strip() + '`  ',
              'Machine: ' + results['machine'] + ', Python ' + results['python'] + ', '
-             + results['date_utc'] + ' UTC. Dense spiral at 1 kHz, 0.25 m/s, warm-started.', '',
+             + results['date_utc'] + ' UTC, load average ' + f"{results['load_average_1min']:.1f}"
+             + ' (shared machine). Dense spiral at 1 kHz, 0.25 m/s, warm-started; best of '
+             + f'{args.repeats} passes by whole-message p50 (all passes in the JSON).', '',
              '| robot | m | solver | solve p50 / p99 (us) | covariance p50 / p99 (us) | '
              'handle with / without covariance p50 (us) |',
              '|---|---|---|---|---|---|']
