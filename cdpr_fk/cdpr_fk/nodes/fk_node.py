@@ -1,8 +1,9 @@
 """fk_node (node name ``cdpr_fk``): online forward kinematics of a suspended CDPR.
 
 Subscribes ``joint_states`` (winch encoders, matched to cables by name) and
-``gravity_wrench``; publishes ``platform_pose``, ``cable_tensions`` and
-``/diagnostics`` (status ``cdpr_fk: solver``). See INTERFACE.md.
+``gravity_wrench``; publishes ``platform_pose``, ``cable_tensions``,
+``platform_pose_with_covariance`` (first-order covariance, docs/uncertainty.md)
+and ``/diagnostics`` (status ``cdpr_fk: solver``). See INTERFACE.md.
 
 Everything is built once at start-up (robot, model, solver, name map,
 message templates); per message the work is convert -> validate -> solve ->
