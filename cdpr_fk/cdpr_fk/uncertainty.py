@@ -57,48 +57,77 @@ def _covariance_kernel(pose, tensions, lengths_hat, wrench_n, use_com, params, n
     Fill ``pose_cov`` (6, 6) and ``tension_cov`` (m, m); False if F_y is singular.
 
     ``noise_factor`` B (n, k), n = m+6: Cov(dF) = B B^T. ``res`` (n,), ``J``
-    (n, n), ``M`` (n, n) and ``A`` (n, k) are work buffers. Solves
-    F_y A = B by Gaussian elimination with partial pivoting (several
-    right-hand sides at once, no allocation), maps rows 3..5 of A from
+    (n, n), ``M`` (n, n) and ``A`` (n, k) are work buffers. Solves F_y A = B
+    (the tensions eliminated through the diagonal tension block of the
+    length rows, then a 6x6 Gaussian elimination with partial pivoting and
+    k right-hand sides, no allocation), maps rows 3..5 of A from
     roll-pitch-yaw to fixed-axis rotations by E, then forms A A^T.
     """
     n = res.size
     k = noise_factor.shape[1]
     m = n - 6
+    B = noise_factor
     evaluate_kernel(pose, tensions, lengths_hat, wrench_n, use_com, params, True, res, J)
-    for i in range(n):
-        for j in range(n):
-            M[i, j] = J[i, j]
-        for j in range(k):
-            A[i, j] = noise_factor[i, j]
+    # F_y = [[Jls, D], [Jws, Jwt]]: length rows (m) have one tension entry each, the
+    # diagonal D (kinetostatics.evaluate_kernel). Eliminating the tensions leaves a 6x6
+    # system: S = Jws - Jwt D^-1 Jls, S X = B_w - Jwt D^-1 B_l (X: pose rows of A), then
+    # the tension rows D^-1 (B_l - Jls X). About half the work of the full (m+6) solve.
     ok = True
-    for col in range(n):
-        pivot = col
-        best = abs(M[col, col])
-        for row in range(col + 1, n):
-            if abs(M[row, col]) > best:
-                best = abs(M[row, col])
-                pivot = row
-        if not (best > 0.0 and best < math.inf):       # also catches NaN
+    invd = res                       # the residual values are not needed any more
+    for i in range(m):
+        d = J[i, 6 + i]
+        if not (abs(d) > 0.0 and abs(d) < math.inf):
             ok = False
             break
-        if pivot != col:
-            for j in range(n):
-                M[col, j], M[pivot, j] = M[pivot, j], M[col, j]
-            for j in range(k):
-                A[col, j], A[pivot, j] = A[pivot, j], A[col, j]
-        inv = 1.0 / M[col, col]
-        for row in range(col + 1, n):
-            factor = M[row, col] * inv
-            if factor != 0.0:
-                for j in range(col, n):
-                    M[row, j] -= factor * M[col, j]
-                for j in range(k):
-                    A[row, j] -= factor * A[col, j]
+        invd[i] = 1.0 / d
     if ok:
-        # back substitution row by row (contiguous rows of A: the inner loop vectorizes)
-        for row in range(n - 1, -1, -1):
-            for c in range(row + 1, n):
+        for r in range(6):                            # W = Jwt D^-1 into M[0:6, 6:6+m]
+            for i in range(m):
+                M[r, 6 + i] = J[m + r, 6 + i] * invd[i]
+        scale = 0.0
+        for r in range(6):
+            for c in range(6):
+                acc = J[m + r, c]
+                for i in range(m):
+                    acc -= M[r, 6 + i] * J[i, c]
+                M[r, c] = acc
+                if abs(acc) > scale:
+                    scale = abs(acc)
+            for j in range(k):
+                acc = B[m + r, j]
+                for i in range(m):
+                    acc -= M[r, 6 + i] * B[i, j]
+                A[r, j] = acc
+        if not (scale > 0.0 and scale < math.inf):
+            ok = False
+    if ok:
+        tiny = 1e-13 * scale
+        for col in range(6):
+            pivot = col
+            best = abs(M[col, col])
+            for row in range(col + 1, 6):
+                if abs(M[row, col]) > best:
+                    best = abs(M[row, col])
+                    pivot = row
+            if not (best > tiny and best < math.inf):   # also catches NaN
+                ok = False
+                break
+            if pivot != col:
+                for j in range(6):
+                    M[col, j], M[pivot, j] = M[pivot, j], M[col, j]
+                for j in range(k):
+                    A[col, j], A[pivot, j] = A[pivot, j], A[col, j]
+            inv = 1.0 / M[col, col]
+            for row in range(col + 1, 6):
+                factor = M[row, col] * inv
+                if factor != 0.0:
+                    for j in range(col, 6):
+                        M[row, j] -= factor * M[col, j]
+                    for j in range(k):
+                        A[row, j] -= factor * A[col, j]
+    if ok:
+        for row in range(5, -1, -1):
+            for c in range(row + 1, 6):
                 f = M[row, c]
                 if f != 0.0:
                     for j in range(k):
@@ -106,6 +135,12 @@ def _covariance_kernel(pose, tensions, lengths_hat, wrench_n, use_com, params, n
             inv = 1.0 / M[row, row]
             for j in range(k):
                 A[row, j] *= inv
+        for i in range(m):                            # tension rows
+            for j in range(k):
+                acc = B[i, j]
+                for c in range(6):
+                    acc -= J[i, c] * A[c, j]
+                A[6 + i, j] = acc * invd[i]
         # omega = E rpy' (kinetostatics.angular_velocity_map), applied to rows 3..5
         theta, psi = pose[4], pose[5]
         ct, st = math.cos(theta), math.sin(theta)
@@ -306,8 +341,9 @@ class CovarianceEstimator:
         self._A_full = None if parameter_covariance is None else np.empty(self._full_factor.shape)
         self.pose_covariance = np.zeros((6, 6))
         self.tension_covariance = np.zeros((m, m))
-        self._wrench_obj = self
-        self._wrench_in = None
+        self._gravity_input = model.wrench_input(None)        # (normalized weight, use CoM)
+        self._wrench_norm = model.normalized_wrench(np.ones(6))
+        self._wrench_n = np.empty(6)
 
     def compute(self, pose, tensions, undeformed_lengths, wrench=None,
                 parameter_jacobian=None) -> bool:
@@ -319,10 +355,11 @@ class CovarianceEstimator:
         the solver (contiguous float64). ``parameter_jacobian`` (m+6, P) adds
         the model-parameter term (needs ``parameter_covariance``).
         """
-        if wrench is not self._wrench_obj:     # the node keeps one wrench array until the next
-            self._wrench_in = self.model.wrench_input(wrench)
-            self._wrench_obj = wrench
-        wrench_n, use_com = self._wrench_in
+        if wrench is None:
+            wrench_n, use_com = self._gravity_input
+        else:       # as KinetostaticModel.wrench_input, into a preallocated buffer
+            wrench_n, use_com = self._wrench_n, False
+            np.multiply(wrench, self._wrench_norm, out=wrench_n)
         factor, A = self._diag_factor, self._A
         if parameter_jacobian is not None:
             if self.parameter_factor is None:
