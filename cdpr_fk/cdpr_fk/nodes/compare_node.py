@@ -318,8 +318,10 @@ def main(args=None) -> int:
             if state['reached'] is None:
                 state['reached'] = now
             tensions_expected = col.counts['gt_tensions'] > 0 or col.counts['fk_tensions'] > 0
-            if (not tensions_expected or len(col.tension_pairs) >= expected
-                    or now - state['reached'] >= TENSION_GRACE_S):
+            # covariances come on their own topic and may trail their poses
+            covariances_pending = 0 < len(col.covariances) < expected
+            if (((not tensions_expected or len(col.tension_pairs) >= expected)
+                 and not covariances_pending) or now - state['reached'] >= TENSION_GRACE_S):
                 log.info(f'{col.samples_matched} samples matched (expected_samples={expected})')
                 state['done'] = True
         if idle_timeout > 0 and state['last'] is not None and now - state['last'] >= idle_timeout:
