@@ -117,7 +117,8 @@ def test_node_publishes_covariance_with_every_pose_and_rejects_bad_parameters():
             node.create_subscription(PoseStamped, '/cdpr/platform_pose', poses.append,
                                      qos.OUTPUT)
             node.create_subscription(PoseWithCovarianceStamped,
-                                     '/cdpr/platform_pose_with_covariance', covs.append, qos.OUTPUT)
+                                     '/cdpr/platform_pose_with_covariance', covs.append,
+                                     qos.OUTPUT)
             node.create_subscription(DiagnosticArray, '/diagnostics', diags.append,
                                      qos.DIAGNOSTICS)
             pub = node.create_publisher(JointState, '/cdpr/joint_states', qos.SENSOR_INPUT)
