@@ -64,8 +64,7 @@
     uncertainty:
       # Standard deviation of each measured undeformed cable length (m): a list
       # of one value for every cable, or of one per cable in the robot file's
-      # order. Default [1.0e-4] (0.1 mm). Keep it a list here (an override must
-      # have the type of this file's value), written with a decimal point
+      # order. Default [1.0e-4] (0.1 mm). Write numbers with a decimal point
       # (1.0e-4, not 1e-4, which YAML reads as a string).
       length_std: [1.0e-4]
       # Standard deviation of each component of the wrench input: [force (N),
