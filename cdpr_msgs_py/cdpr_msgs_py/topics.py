@@ -48,3 +48,6 @@ CABLE_MARKERS = 'cable_markers'
 TF = '/tf'
 INITIAL_POSE = 'initialpose'
 RESET_SERVICE = '~/reset'
+
+# fk_node output: the pose with its first-order covariance (relative)
+PLATFORM_POSE_WITH_COVARIANCE = 'platform_pose_with_covariance'

@@ -1,0 +1,611 @@
+"""
+First-order covariance of the forward geometrico-static solution.
+
+The solution y = [s; t] (pose (6,), tensions (m,)) satisfies the model's m+6
+residual equations F(y, x) = 0 (:class:`~cdpr_fk.kinetostatics.KinetostaticModel`),
+where x = [undeformed lengths l_hat (m,) in m; external wrench w_e (6,) in
+N, N m]. By the implicit function theorem, to first order
+
+    dy/dx = -F_y^-1 F_x,    Cov(y) = (dy/dx) Cov(x) (dy/dx)^T,
+
+with F_y the solver's Jacobian at the solution and F_x diagonal, taken from
+the model's own normalization: the length residuals are (l_hat - xi) / r, so
+dF/dl_hat = 1 / r; the wrench residuals are sqrt(mu) / (m_E g) (w_e - W t)
+with torques divided by r, so dF/dw_e = sqrt(mu) / (m_E g) [1, 1, 1, 1/r,
+1/r, 1/r] (:meth:`KinetostaticModel.normalized_wrench` times
+:attr:`KinetostaticModel.wrench_scale`).
+
+Orientation: the solver's coordinates are roll, pitch, yaw; the published
+covariance is in rotations about the fixed base X, Y, Z axes (small rotation
+vector, delta R R^T = skew(omega)), omega = E(rpy) d(rpy) with E the model's
+:func:`~cdpr_fk.kinetostatics.angular_velocity_map`. So the 6x6 pose covariance is
+in [x, y, z, rot X, rot Y, rot Z] (m^2, m rad, rad^2).
+
+Cov(x) is diagonal (independent length and wrench errors) plus, optionally,
+a model-parameter term: with the parameter Jacobian F_theta = dF/dtheta
+((m+6, P), at the solution) and the parameter covariance Cov_theta (P, P),
+the residual perturbation gains F_theta Cov_theta F_theta^T (same first-order
+rule). Internally every source is one factor B (m+6, k) with Cov(dF) = B B^T,
+and Cov(y) = A A^T with A = F_y^-1 B, a Gram matrix: symmetric by
+construction (upper triangle mirrored) and positive semi-definite up to
+rounding (relative eigenvalue error ~1e-15), also when it is rank-deficient
+(m < 6 cables and no wrench noise: rank m). A singular or non-finite F_y
+gives ``ok = False`` and zero matrices, never NaN.
+
+What it is not: first order in the stated input noise only. Model error
+(geometry, stiffness, mass) is not in it unless a parameter covariance is
+supplied; nonlinearity matters only for noise far above the mm range.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from .kinetostatics import KinetostaticModel, evaluate_kernel
+
+#: Names of the 6 pose-covariance coordinates, in order.
+POSE_COVARIANCE_AXES = ('x', 'y', 'z', 'rot_x', 'rot_y', 'rot_z')
+
+
+@njit(cache=True)
+def _covariance_kernel(pose, tensions, lengths_hat, wrench_n, use_com, params, noise_factor,
+                       res, J, M, A, pose_cov, tension_cov):
+    """
+    Fill ``pose_cov`` (6, 6) and ``tension_cov`` (m, m); False if F_y is singular.
+
+    ``noise_factor`` B (n, k), n = m+6: Cov(dF) = B B^T. ``res`` (n,), ``J``
+    (n, n), ``M`` (n, n) and ``A`` (n, k) are work buffers. Solves F_y A = B
+    (the tensions eliminated through the diagonal tension block of the
+    length rows, then a 6x6 Gaussian elimination with partial pivoting and
+    k right-hand sides, no allocation), maps rows 3..5 of A from
+    roll-pitch-yaw to fixed-axis rotations by E, then forms A A^T.
+    """
+    n = res.size
+    k = noise_factor.shape[1]
+    m = n - 6
+    B = noise_factor
+    evaluate_kernel(pose, tensions, lengths_hat, wrench_n, use_com, params, True, res, J)
+    # F_y = [[Jls, D], [Jws, Jwt]]: length rows (m) have one tension entry each, the
+    # diagonal D (kinetostatics.evaluate_kernel). Eliminating the tensions leaves a 6x6
+    # system: S = Jws - Jwt D^-1 Jls, S X = B_w - Jwt D^-1 B_l (X: pose rows of A), then
+    # the tension rows D^-1 (B_l - Jls X). About half the work of the full (m+6) solve.
+    ok = True
+    invd = res                       # the residual values are not needed any more
+    for i in range(m):
+        d = J[i, 6 + i]
+        if not (abs(d) > 0.0 and abs(d) < math.inf):
+            ok = False
+            break
+        invd[i] = 1.0 / d
+    if ok:
+        for r in range(6):                            # W = Jwt D^-1 into M[0:6, 6:6+m]
+            for i in range(m):
+                M[r, 6 + i] = J[m + r, 6 + i] * invd[i]
+        scale = 0.0
+        for r in range(6):
+            for c in range(6):
+                acc = J[m + r, c]
+                for i in range(m):
+                    acc -= M[r, 6 + i] * J[i, c]
+                M[r, c] = acc
+                if abs(acc) > scale:
+                    scale = abs(acc)
+            for j in range(k):
+                acc = B[m + r, j]
+                for i in range(m):
+                    acc -= M[r, 6 + i] * B[i, j]
+                A[r, j] = acc
+        if not (scale > 0.0 and scale < math.inf):
+            ok = False
+    if ok:
+        tiny = 1e-13 * scale
+        for col in range(6):
+            pivot = col
+            best = abs(M[col, col])
+            for row in range(col + 1, 6):
+                if abs(M[row, col]) > best:
+                    best = abs(M[row, col])
+                    pivot = row
+            if not (best > tiny and best < math.inf):   # also catches NaN
+                ok = False
+                break
+            if pivot != col:
+                for j in range(6):
+                    M[col, j], M[pivot, j] = M[pivot, j], M[col, j]
+                for j in range(k):
+                    A[col, j], A[pivot, j] = A[pivot, j], A[col, j]
+            inv = 1.0 / M[col, col]
+            for row in range(col + 1, 6):
+                factor = M[row, col] * inv
+                if factor != 0.0:
+                    for j in range(col, 6):
+                        M[row, j] -= factor * M[col, j]
+                    for j in range(k):
+                        A[row, j] -= factor * A[col, j]
+    if ok:
+        for row in range(5, -1, -1):
+            for c in range(row + 1, 6):
+                f = M[row, c]
+                if f != 0.0:
+                    for j in range(k):
+                        A[row, j] -= f * A[c, j]
+            inv = 1.0 / M[row, row]
+            for j in range(k):
+                A[row, j] *= inv
+        for i in range(m):                            # tension rows
+            for j in range(k):
+                acc = B[i, j]
+                for c in range(6):
+                    acc -= J[i, c] * A[c, j]
+                A[6 + i, j] = acc * invd[i]
+        # omega = E rpy' (kinetostatics.angular_velocity_map), applied to rows 3..5
+        theta, psi = pose[4], pose[5]
+        ct, st = math.cos(theta), math.sin(theta)
+        cp, sp = math.cos(psi), math.sin(psi)
+        for j in range(k):
+            a0, a1, a2 = A[3, j], A[4, j], A[5, j]
+            A[3, j] = cp * ct * a0 - sp * a1
+            A[4, j] = sp * ct * a0 + cp * a1
+            A[5, j] = -st * a0 + a2
+        for i in range(6):
+            for j in range(i, 6):
+                acc = 0.0
+                for c in range(k):
+                    acc += A[i, c] * A[j, c]
+                pose_cov[i, j] = acc
+                pose_cov[j, i] = acc
+        for i in range(m):
+            for j in range(i, m):
+                acc = 0.0
+                for c in range(k):
+                    acc += A[6 + i, c] * A[6 + j, c]
+                tension_cov[i, j] = acc
+                tension_cov[j, i] = acc
+        for i in range(6):
+            if not math.isfinite(pose_cov[i, i]):
+                ok = False
+        for i in range(m):
+            if not math.isfinite(tension_cov[i, i]):
+                ok = False
+        if ok:
+            # a NaN can hide off the diagonal only with an infinite diagonal, caught
+            # above; check the rest anyway (cheap)
+            for i in range(6):
+                for j in range(6):
+                    if not math.isfinite(pose_cov[i, j]):
+                        ok = False
+    if not ok:
+        pose_cov[:, :] = 0.0
+        tension_cov[:, :] = 0.0
+    return ok
+
+
+def _as_floats(values, name: str, unit: str) -> np.ndarray:
+    try:
+        return np.atleast_1d(np.asarray(values, dtype=float)).ravel()
+    except (TypeError, ValueError):
+        raise ValueError(f'{name}: expected numbers ({unit}), got {values!r}') from None
+
+
+def expand_length_std(length_std, num_cables: int, cable_names=None) -> np.ndarray:
+    """
+    Return the length standard deviations (m,) in m from a scalar or one value per cable.
+
+    Raises ValueError naming the field (and the cable) for a wrong count or a
+    negative / non-finite value.
+    """
+    values = _as_floats(length_std, 'uncertainty.length_std', 'm')
+    if values.size == 1:
+        values = np.full(num_cables, values[0])
+    if values.size != num_cables:
+        raise ValueError(f'uncertainty.length_std: expected 1 or {num_cables} values (one per '
+                         f'cable), got {values.size}')
+    for i, v in enumerate(values):
+        if not (math.isfinite(v) and v >= 0.0):
+            name = cable_names[i] if cable_names is not None else f'cable {i + 1}'
+            raise ValueError(f'uncertainty.length_std: value for {name} is {v} '
+                             '(must be a finite number >= 0, m)')
+    return values
+
+
+def expand_wrench_std(wrench_std) -> np.ndarray:
+    """
+    Return the wrench standard deviations (6,) [N, N, N, N m, N m, N m].
+
+    Accepts 2 values [force N, torque N m] (the same for every axis) or 6.
+    """
+    values = _as_floats(wrench_std, 'uncertainty.wrench_std', '[N, N m]')
+    if values.size == 2:
+        values = np.repeat(values, 3)
+    if values.size != 6:
+        raise ValueError('uncertainty.wrench_std: expected 2 values [force N, torque N m] or 6 '
+                         f'[fx, fy, fz, tx, ty, tz], got {values.size}')
+    if not (np.isfinite(values).all() and (values >= 0.0).all()):
+        raise ValueError(f'uncertainty.wrench_std: values must be finite and >= 0, got '
+                         f'{values.tolist()}')
+    return values
+
+
+def input_sensitivity(model: KinetostaticModel) -> np.ndarray:
+    """
+    Return the diagonal of F_x = dF/dx, shape (m+6,), for x = [l_hat (m); w_e (6)].
+
+    From the model's normalization: 1/r for each length residual (1/m), and
+    sqrt(mu)/(m_E g) times [1, 1, 1, 1/r, 1/r, 1/r] for the wrench residuals
+    (1/N, 1/(N m)).
+    """
+    m = model.num_cables
+    out = np.empty(m + 6)
+    out[:m] = 1.0 / model.r
+    out[m:] = model.wrench_scale * model.normalized_wrench(np.ones(6))
+    return out
+
+
+def psd_factor(covariance: np.ndarray, name: str = 'covariance') -> np.ndarray:
+    """
+    Return L (P, P) with L L^T = the symmetrized covariance, negative eigenvalues clipped.
+
+    Raises ValueError for a non-square or non-finite matrix, or one with an
+    eigenvalue below -1e-9 times the largest (not a covariance).
+    """
+    c = np.asarray(covariance, dtype=float)
+    if c.ndim != 2 or c.shape[0] != c.shape[1] or not np.isfinite(c).all():
+        raise ValueError(f'{name}: expected a finite square matrix, got shape {c.shape}')
+    c = 0.5 * (c + c.T)
+    w, v = np.linalg.eigh(c)
+    if w.size and w.min() < -1e-9 * max(w.max(), 0.0) - 1e-300:
+        raise ValueError(f'{name}: not positive semi-definite (eigenvalue {w.min():.3g})')
+    return v * np.sqrt(np.clip(w, 0.0, None))
+
+
+@dataclass
+class Uncertainty:
+    """
+    First-order uncertainty of one solution.
+
+    Attributes
+    ----------
+    ok : bool
+        False if F_y was singular or the result not finite (matrices are then zero).
+    pose_covariance : array, shape (6, 6)
+        [x, y, z, rot X, rot Y, rot Z] (fixed base axes), m^2, m rad, rad^2.
+    tension_covariance : array, shape (m, m)
+        N^2.
+    tension_std : array, shape (m,)
+        N.
+
+    """
+
+    ok: bool
+    pose_covariance: np.ndarray
+    tension_covariance: np.ndarray
+
+    @property
+    def tension_std(self) -> np.ndarray:
+        return np.sqrt(np.clip(np.diag(self.tension_covariance), 0.0, None))
+
+    @property
+    def pose_std(self) -> np.ndarray:
+        """Standard deviations (6,): m for x, y, z; rad for rotations about X, Y, Z."""
+        return np.sqrt(np.clip(np.diag(self.pose_covariance), 0.0, None))
+
+
+class CovarianceEstimator:
+    """
+    Per-message first-order covariance with preallocated buffers.
+
+    Parameters
+    ----------
+    model : KinetostaticModel
+    length_std : float or sequence of m floats
+        Standard deviation of each measured undeformed length, m.
+    wrench_std : sequence of 2 or 6 floats
+        Of the wrench input: [force N, torque N m] or per component.
+    parameter_covariance : array (P, P), optional
+        Covariance of model parameters theta; then :meth:`compute` takes
+        ``parameter_jacobian`` F_theta = dF/dtheta (m+6, P) at the solution.
+
+    :meth:`compute` overwrites :attr:`pose_covariance` (6, 6) and
+    :attr:`tension_covariance` (m, m) in place and returns ``ok``; copy them
+    to keep them.
+
+    """
+
+    def __init__(self, model: KinetostaticModel, length_std=1e-4, wrench_std=(0.0, 0.0),
+                 parameter_covariance=None):
+        self.model = model
+        m = model.num_cables
+        n = m + 6
+        self.length_std = expand_length_std(length_std, m, model.robot.cable_names)
+        self.wrench_std = expand_wrench_std(wrench_std)
+        sigma = np.concatenate([self.length_std, self.wrench_std]) * input_sensitivity(model)
+        keep = np.flatnonzero(sigma > 0.0)
+        if keep.size == 0:            # no noise at all: one zero column keeps shapes valid
+            keep = np.array([0])
+        diag = np.zeros((n, keep.size))
+        diag[keep, np.arange(keep.size)] = sigma[keep]
+        self._diag_factor = diag
+        self.parameter_factor = None
+        if parameter_covariance is not None:
+            self.parameter_factor = psd_factor(parameter_covariance, 'parameter covariance')
+            p = self.parameter_factor.shape[0]
+            self._full_factor = np.zeros((n, keep.size + p))
+            self._full_factor[:, :keep.size] = diag
+        self._res = np.empty(n)
+        self._J = np.empty((n, n))
+        self._M = np.empty((n, n))
+        self._A = np.empty((n, keep.size))
+        self._A_full = None if parameter_covariance is None else np.empty(self._full_factor.shape)
+        self.pose_covariance = np.zeros((6, 6))
+        self.tension_covariance = np.zeros((m, m))
+        self._gravity_input = model.wrench_input(None)        # (normalized weight, use CoM)
+        self._wrench_norm = model.normalized_wrench(np.ones(6))
+        self._wrench_n = np.empty(6)
+
+    def compute(self, pose, tensions, undeformed_lengths, wrench=None,
+                parameter_jacobian=None) -> bool:
+        """
+        Compute the covariance at a solution; True on success.
+
+        ``pose`` (6,), ``tensions`` (m,), ``undeformed_lengths`` (m,) and
+        ``wrench`` ((6,) or None = gravity at the pose) exactly as given to
+        the solver (contiguous float64). ``parameter_jacobian`` (m+6, P) adds
+        the model-parameter term (needs ``parameter_covariance``).
+        """
+        if wrench is None:
+            wrench_n, use_com = self._gravity_input
+        else:       # as KinetostaticModel.wrench_input, into a preallocated buffer
+            wrench_n, use_com = self._wrench_n, False
+            np.multiply(wrench, self._wrench_norm, out=wrench_n)
+        factor, A = self._diag_factor, self._A
+        if parameter_jacobian is not None:
+            if self.parameter_factor is None:
+                raise ValueError('parameter_jacobian given but no parameter_covariance')
+            factor, A = self._full_factor, self._A_full
+            factor[:, self._diag_factor.shape[1]:] = (
+                np.asarray(parameter_jacobian, dtype=float) @ self.parameter_factor)
+        return _covariance_kernel(pose, tensions, undeformed_lengths, wrench_n, use_com,
+                                  self.model.params, factor, self._res, self._J, self._M, A,
+                                  self.pose_covariance, self.tension_covariance)
+
+    def uncertainty(self, pose, tensions, undeformed_lengths, wrench=None,
+                    parameter_jacobian=None) -> Uncertainty:
+        """:meth:`compute`, returned as an :class:`Uncertainty` (copies)."""
+        ok = self.compute(np.ascontiguousarray(pose, dtype=float),
+                          np.ascontiguousarray(tensions, dtype=float),
+                          np.ascontiguousarray(undeformed_lengths, dtype=float),
+                          None if wrench is None else np.ascontiguousarray(wrench, dtype=float),
+                          parameter_jacobian)
+        return Uncertainty(ok=bool(ok), pose_covariance=self.pose_covariance.copy(),
+                           tension_covariance=self.tension_covariance.copy())
+
+
+def solution_uncertainty(model: KinetostaticModel, pose, tensions, undeformed_lengths,
+                         wrench=None, length_std=1e-4, wrench_std=(0.0, 0.0),
+                         parameter_jacobian=None, parameter_covariance=None) -> Uncertainty:
+    """
+    Return the first-order :class:`Uncertainty` of one solution (convenience, allocates).
+
+    Arguments as :class:`CovarianceEstimator` and :meth:`CovarianceEstimator.compute`.
+    """
+    est = CovarianceEstimator(model, length_std, wrench_std, parameter_covariance)
+    return est.uncertainty(pose, tensions, undeformed_lengths, wrench, parameter_jacobian)
+
+
+@dataclass
+class Conditioning:
+    """
+    How much length noise is amplified into the pose, per unit length standard deviation.
+
+    Attributes
+    ----------
+    position : float
+        Largest position standard deviation (any direction) per unit
+        independent length noise on every cable, m/m.
+    rotation : float
+        Largest rotation standard deviation (about any fixed axis), rad/m.
+    tension : float
+        Largest tension standard deviation, N/m.
+    ok : bool
+
+    """
+
+    position: float
+    rotation: float
+    tension: float
+    ok: bool
+
+
+def conditioning(model: KinetostaticModel, pose, tensions, undeformed_lengths,
+                 wrench=None) -> Conditioning:
+    """Compute the FK's :class:`Conditioning` at a solution (length noise only, unit std)."""
+    u = solution_uncertainty(model, pose, tensions, undeformed_lengths, wrench,
+                             length_std=1.0, wrench_std=(0.0, 0.0))
+    if not u.ok:
+        return Conditioning(math.nan, math.nan, math.nan, False)
+    c = u.pose_covariance
+    pos = float(np.sqrt(max(np.linalg.eigvalsh(c[:3, :3])[-1], 0.0)))
+    rot = float(np.sqrt(max(np.linalg.eigvalsh(c[3:, 3:])[-1], 0.0)))
+    ten = float(u.tension_std.max(initial=0.0))
+    return Conditioning(pos, rot, ten, True)
+
+
+# ---------------------------------------------------------------- scoring
+def rotation_error_vector(est_rpy, true_rpy) -> np.ndarray:
+    """
+    Return the rotation vectors (N, 3) of R_est R_true^T (fixed base axes), rad.
+
+    The orientation error in the coordinates of the pose covariance.
+    """
+    from scipy.spatial.transform import Rotation
+    est = Rotation.from_euler('xyz', np.atleast_2d(est_rpy))     # extrinsic xyz = Rz Ry Rx
+    true = Rotation.from_euler('xyz', np.atleast_2d(true_rpy))
+    return (est * true.inv()).as_rotvec()
+
+
+def pose_errors(est_poses, true_poses) -> np.ndarray:
+    """Return errors (N, 6) [dx, dy, dz, rot X, rot Y, rot Z] (m, rad), estimate vs truth."""
+    est = np.atleast_2d(np.asarray(est_poses, dtype=float))
+    true = np.atleast_2d(np.asarray(true_poses, dtype=float))
+    out = np.empty((est.shape[0], 6))
+    out[:, :3] = est[:, :3] - true[:, :3]
+    out[:, 3:] = rotation_error_vector(est[:, 3:], true[:, 3:]) if len(est) else 0.0
+    return out
+
+
+#: Probability that a chi-square(3) variable is below 1, 4, 9 (1, 2, 3 sigma ellipsoids).
+CHI2_3_INSIDE = {1: 0.198748, 2: 0.738536, 3: 0.970709}
+
+
+def nees_scores(errors, covariances, rank_tolerance: float = 1e-9,
+                confidence: float = 0.95) -> dict:
+    """
+    Score covariances against observed errors: NEES and ellipsoid fractions.
+
+    Parameters
+    ----------
+    errors : array (N, 6)
+        [dx, dy, dz, rot X, rot Y, rot Z] (m, rad), e.g. :func:`pose_errors`.
+    covariances : array (N, 6, 6)
+        The published covariances in the same coordinates.
+
+    The 6-DOF NEES of a sample is e^T C^+ e with the pseudo-inverse C^+
+    (eigenvalues below ``rank_tolerance`` times the largest count as zero);
+    its expected value is the rank of C (6 where C is full rank; m for an
+    m < 6 cable robot without wrench noise), so the per-sample rank is the
+    expected value. (The error component outside the range of C is reported
+    separately, as the RMS ``out_of_range`` residual: a rank-deficient
+    covariance claims those directions are exact.) The position NEES uses
+    the 3x3 position block (3 DOF, expected 3) and gives the fractions of
+    samples inside the 1, 2, 3 sigma ellipsoids (chi-square(3):
+    19.9 %, 73.9 %, 97.1 %).
+
+    The mean NEES of N independent samples with ranks k_i is
+    chi-square(sum k_i) / N; the two-sided ``confidence`` interval of that
+    mean is reported and ``consistent`` says whether the mean lies in it.
+    Samples with a non-finite error or covariance are skipped (counted).
+    """
+    from scipy.stats import chi2
+
+    e = np.asarray(errors, dtype=float).reshape(-1, 6)
+    c = np.asarray(covariances, dtype=float).reshape(-1, 6, 6)
+    if e.shape[0] != c.shape[0]:
+        raise ValueError(f'errors ({e.shape[0]}) and covariances ({c.shape[0]}) differ in count')
+    good = np.isfinite(e).all(axis=1) & np.isfinite(c).all(axis=(1, 2))
+    e, c = e[good], c[good]
+    n = e.shape[0]
+    out = {'samples': int(n), 'skipped_non_finite': int((~good).sum())}
+    if n == 0:
+        out.update({'nees_6dof': None, 'nees_position': None, 'position_inside_sigma': None})
+        return out
+    c = 0.5 * (c + np.transpose(c, (0, 2, 1)))
+    w, v = np.linalg.eigh(c)
+    wmax = np.maximum(w[:, -1:], 1e-300)
+    keep = w > rank_tolerance * wmax
+    ranks = keep.sum(axis=1)
+    proj = np.einsum('nij,ni->nj', v, e)                      # error in the eigenbasis
+    inv_w = np.where(keep, 1.0 / np.where(keep, w, 1.0), 0.0)
+    nees6 = np.sum(proj * proj * inv_w, axis=1)
+    outside = np.sqrt(np.sum(np.where(keep, 0.0, proj * proj), axis=1))
+    wp, vp = np.linalg.eigh(c[:, :3, :3])
+    keep_p = wp > rank_tolerance * np.maximum(wp[:, -1:], 1e-300)
+    proj_p = np.einsum('nij,ni->nj', vp, e[:, :3])
+    nees3 = np.sum(proj_p * proj_p * np.where(keep_p, 1.0 / np.where(keep_p, wp, 1.0), 0.0),
+                   axis=1)
+    ranks_p = keep_p.sum(axis=1)
+
+    def mean_stats(values, dofs):
+        total = int(dofs.sum())
+        mean = float(values.mean())
+        lo, hi = ((chi2.ppf(0.5 * (1 - confidence), total) / n,
+                   chi2.ppf(0.5 * (1 + confidence), total) / n) if total > 0 else (0.0, 0.0))
+        return {'mean': mean, 'expected': float(dofs.mean()),
+                'interval': [float(lo), float(hi)], 'confidence': confidence,
+                'consistent': bool(lo <= mean <= hi),
+                'median': float(np.median(values)), 'max': float(values.max())}
+
+    out['nees_6dof'] = mean_stats(nees6, ranks)
+    out['nees_6dof']['rank_min'] = int(ranks.min())
+    out['nees_6dof']['rank_max'] = int(ranks.max())
+    out['nees_6dof']['out_of_range_rms'] = float(np.sqrt(np.mean(outside ** 2)))
+    out['nees_position'] = mean_stats(nees3, ranks_p)
+    full3 = ranks_p == 3
+    inside = {}
+    for k, p in CHI2_3_INSIDE.items():
+        frac = float(np.mean(nees3[full3] <= k * k)) if full3.any() else None
+        inside[f'{k}_sigma'] = {'fraction': frac, 'expected': p}
+    out['position_inside_sigma'] = inside
+    out['per_sample'] = {'nees_6dof': nees6, 'nees_position': nees3, 'rank': ranks}
+    return out
+
+
+def covariance_summary(est_poses, true_poses, covariances, confidence: float = 0.95) -> dict:
+    """
+    Return the JSON-ready covariance score of estimates against ground truth.
+
+    ``est_poses``, ``true_poses`` (N, 6) [x, y, z, roll, pitch, yaw] (m, rad),
+    ``covariances`` (N, 6, 6) as published (x, y, z, rotations about the
+    fixed axes). The keys of :func:`nees_scores` without the per-sample
+    arrays, plus the mean published standard deviations (mm, deg) and the
+    RMS errors in the same coordinates.
+    """
+    errors = pose_errors(est_poses, true_poses)
+    scores = nees_scores(errors, covariances, confidence=confidence)
+    scores.pop('per_sample', None)
+    c = np.asarray(covariances, dtype=float).reshape(-1, 6, 6)
+    if len(c):
+        std = np.sqrt(np.clip(np.diagonal(c, axis1=1, axis2=2), 0.0, None))
+        scale = np.array([1e3, 1e3, 1e3, 180 / np.pi, 180 / np.pi, 180 / np.pi])
+        scores['std_mean'] = dict(zip(
+            ('x_mm', 'y_mm', 'z_mm', 'rot_x_deg', 'rot_y_deg', 'rot_z_deg'),
+            (std.mean(axis=0) * scale).tolist()))
+        good = np.isfinite(errors).all(axis=1)
+        scores['error_rms'] = dict(zip(
+            ('x_mm', 'y_mm', 'z_mm', 'rot_x_deg', 'rot_y_deg', 'rot_z_deg'),
+            (np.sqrt(np.mean(errors[good] ** 2, axis=0)) * scale).tolist()
+            if good.any() else [None] * 6))
+    scores['coordinates'] = ('x, y, z (m); rotation about the fixed base X, Y, Z axes (rad) '
+                             'of R_est R_true^T')
+    scores['method'] = ('6-DOF NEES e^T C^+ e with the pseudo-inverse; expected value = rank '
+                        'of C per sample; position NEES from the 3x3 block (expected 3)')
+    return scores
+
+
+def calibrated_parameter_term(model: KinetostaticModel):
+    """
+    Return the model-parameter term of a calibrated robot file, or why there is none.
+
+    Returns ``(covariance (P, P), jacobian, '')`` where ``jacobian(pose,
+    tensions, undeformed_lengths, wrench) -> (m+6, P)`` is dF/dtheta at a
+    solution (:func:`cdpr_fk.parameters.residual_parameter_jacobian`, the
+    calibration's own parametrization), or ``(None, None, reason)``. The
+    parameters and their covariance come from the robot file's
+    ``calibration:`` record (``parameter_names`` with ``covariance``, else
+    the diagonal of ``standard_deviations``), as cdpr_calibrate writes it.
+    """
+    record = getattr(model.robot, 'calibration', None)
+    if not record:
+        return None, None, 'the robot file carries no calibration record'
+    names = record.get('parameter_names') or []
+    if record.get('covariance') is not None:
+        cov = np.asarray(record['covariance'], dtype=float)
+    elif record.get('standard_deviations') is not None:
+        cov = np.diag(np.asarray(record['standard_deviations'], dtype=float) ** 2)
+    else:
+        return None, None, 'the calibration record has no covariance or standard deviations'
+    if cov.shape != (len(names), len(names)) or not len(names):
+        return None, None, (f'calibration covariance of shape {cov.shape} does not match '
+                            f'{len(names)} parameter names')
+    try:
+        from .parameters import residual_parameter_jacobian
+    except ImportError:
+        return None, None, 'this build has no parameter Jacobian (cdpr_fk.parameters)'
+
+    def jacobian(pose, tensions, undeformed_lengths, wrench):
+        return residual_parameter_jacobian(model, names, pose, tensions, undeformed_lengths,
+                                           wrench)
+
+    return cov, jacobian, ''
