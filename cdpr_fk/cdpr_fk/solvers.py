@@ -445,4 +445,12 @@ def warm_up(model: KinetostaticModel | None = None) -> float:
     # the pulley kernels too (a straight model skips them), so `make kernels` caches them
     first_degenerate_pulley(pose, model.params)
     model.pulley_geometry(pose)
+    # the calibration / model-parameter covariance batch kernel, so that every cached
+    # kernel module is fresh after `cdpr_fk_warmup` (fk_node checks all of them)
+    from .parameters import _batch_kernel
+    n = model.num_unknowns
+    wrench_n, use_com = model.wrench_input(None)
+    _batch_kernel(pose[None].copy(), tensions[None].copy(), lengths[None].copy(),
+                  wrench_n[None].copy(), use_com, model.params, np.empty((1, n)),
+                  np.empty((1, n, n)))
     return time.perf_counter() - started

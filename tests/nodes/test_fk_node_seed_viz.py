@@ -176,7 +176,8 @@ def test_markers_rate_zero_creates_no_publisher_and_bad_rate_is_one_error():
         assert 'tf2_msgs' not in out, 'publish_tf:=false: nothing to say about TF'
         proc = start_node('fk_node', ['--ros-args', '-p', 'markers_rate:=-5'], env=env)
         out, _ = proc.communicate(timeout=60)
-    lines = [ln for ln in out.splitlines() if ln.strip()]
+    # one error line and no traceback (info lines of the configuration read so far may precede it)
+    lines = [ln for ln in out.splitlines() if 'ERROR' in ln or 'Traceback' in ln]
     assert proc.returncode != 0 and len(lines) == 1, out
     assert 'markers_rate' in lines[0]
 

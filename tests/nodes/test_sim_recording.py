@@ -43,13 +43,13 @@ def test_every_message_decodes_with_the_strict_rosbags_decoder(path):
 
 @pytest.mark.parametrize('path', FILES, ids=[f.stem for f in FILES])
 def test_rosbag2_mcap_layout(path):
+    side = yaml.safe_load(path.with_suffix('.yaml').read_text())
     with open(path, 'rb') as f:
         reader = make_reader(f)
         assert reader.get_header().profile == 'ros2'
         summary = reader.get_summary()
     schemas = {s.name: s for s in summary.schemas.values()}
-    assert set(schemas) == {'sensor_msgs/msg/JointState', 'geometry_msgs/msg/PoseStamped',
-                            'geometry_msgs/msg/WrenchStamped'}
+    assert set(schemas) == set(side['topics'].values())
     for s in schemas.values():
         assert s.encoding == 'ros2msg'
         assert f"{'=' * 80}\nMSG: std_msgs/Header\n" in s.data.decode()
@@ -57,9 +57,7 @@ def test_rosbag2_mcap_layout(path):
         assert ch.message_encoding == 'cdr'
         (qos,) = yaml.safe_load(ch.metadata['offered_qos_profiles'])
         assert qos['reliability'] == 'reliable' and qos['durability'] == 'volatile'
-    assert {c.topic for c in summary.channels.values()} == {
-        '/cdpr/joint_states', '/cdpr/gravity_wrench', '/laser_tracker/pose',
-        '/load_cells/tensions'}
+    assert {c.topic for c in summary.channels.values()} == set(side['topics'])
 
 
 def test_regenerating_from_the_sidecar_gives_the_same_bytes(tmp_path):
