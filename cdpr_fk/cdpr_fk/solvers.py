@@ -442,6 +442,12 @@ def warm_up(model: KinetostaticModel | None = None) -> float:
                    UFKNN(model, hidden_nodes=4, optimizer="sgd", max_iterations=2)):
         solver.initialize(pose, tensions, lengths)
     model.residuals_and_jacobian(pose, tensions, lengths, np.zeros(6))
+    # the cold start's Newton kernel is not the fused entry's: without this the
+    # first message of a fresh install compiled it (~11 s measured)
+    cold_start(model, lengths, max_iterations=2)
+    # FKResult's acceptance test, whatever the solves above returned
+    _finite_taut_plausible(np.ascontiguousarray(pose), np.ascontiguousarray(tensions),
+                           np.ascontiguousarray(model.axial_stiffness), MAX_STRAIN)
     # the pulley kernels too (a straight model skips them), so `make kernels` caches them
     first_degenerate_pulley(pose, model.params)
     model.pulley_geometry(pose)
