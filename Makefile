@@ -28,9 +28,19 @@ test: kernels
 demo: kernels
 	$(PY) -m cdpr_fk.demo
 
+# Every benchmark, results (with the command that made them) into bench/results/;
+# the pulley robot's into bench/results/pulley/. About 25 min on 2 cores.
+PULLEY_ROBOT := cdpr_fk/cdpr_fk/robots/craft_like_4c_pulley.yaml
 bench: kernels
 	$(PY) bench/paper_spiral.py
+	$(PY) bench/paper_spiral.py --robot $(PULLEY_ROBOT) --out bench/results/pulley
 	$(PY) bench/node_rate.py
+	$(PY) bench/node_rate.py --robot craft_like_4c_pulley --rates 1000 --soak-messages 0 --out bench/results/pulley
+	$(PY) bench/node_rate.py --covariance-only --seconds 20
+	$(PY) bench/covariance.py
+	$(PY) bench/ignore_pulleys.py
+	$(PY) bench/calibration.py --sizes 600 10000 --repeats 3
+	$(PY) bench/fk_call_cost.py --breakdown | tee bench/results/fk_call_cost.txt
 
 # Regenerate the bundled simulated recordings from their sidecars' commands
 # (deterministic: the same code gives the same bytes).
