@@ -189,7 +189,8 @@ def average_holds(meas: Measurements, tolerance: np.ndarray, min_samples: int = 
 
 def count_distinct_poses(positions: np.ndarray, radius: float = 0.01,
                          stop_at: int | None = None) -> int:
-    """Greedy count of tracker positions (N, 3) at least ``radius`` m from each other.
+    """
+    Greedy count of tracker positions (N, 3) at least ``radius`` m from each other.
 
     Stops counting at ``stop_at`` (enough to know there are that many).
     """
@@ -266,7 +267,8 @@ class _Problem:
         return r, rp, A, Bm
 
     def refine_states(self, theta, X, cost, steps=3):
-        """Gauss-Newton steps on the per-sample states only (theta fixed): back onto the statics.
+        """
+        Gauss-Newton steps on the per-sample states only (theta fixed): back onto the statics.
 
         The nearly hard wrench rows make the joint steps follow a curved valley; re-solving
         each sample's small block after a joint step keeps the iterations few.

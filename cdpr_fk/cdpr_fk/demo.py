@@ -1,4 +1,5 @@
-"""``python -m cdpr_fk.demo`` (``make demo``): replay -> fk_node -> compare_node.
+"""
+``python -m cdpr_fk.demo`` (``make demo``): replay -> fk_node -> compare_node.
 
 In a fresh ROS domain (reserved through domain_coordinator, localhost only)
 it starts fk_node and compare_node in /cdpr, replays the bundled SIMULATED
@@ -10,12 +11,12 @@ from __future__ import annotations
 
 import argparse
 import os
+from pathlib import Path
 import signal
 import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_BAG = REPO_ROOT / 'recordings' / 'craft_like_4c_hardware_like.mcap'

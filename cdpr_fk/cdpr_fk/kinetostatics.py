@@ -1,4 +1,5 @@
-"""The geometrico-static model of a suspended CDPR with elastic cables.
+"""
+The geometrico-static model of a suspended CDPR with elastic cables.
 
 This module is the one place where the robot's physics is written down
 (Mishra & Caro 2022, sections 2-4); every solver, the UFKNN, the simulator
@@ -28,8 +29,8 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
+import numpy as np
 
 from .robot import Robot
 
@@ -42,13 +43,15 @@ def rotation_matrix(angles: np.ndarray) -> np.ndarray:
 
 
 def rotation_and_derivatives(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """R and its partial derivatives with respect to phi, theta, psi.
+    """
+    R and its partial derivatives with respect to phi, theta, psi.
 
     Returns
     -------
     R : array, shape (3, 3)
     dR : array, shape (3, 3, 3)
         ``dR[k]`` is dR / d angles[k].
+
     """
     # Written out element by element: this runs several times per message and
     # building six 3x3 factors and multiplying them costs ~10x more.
@@ -78,7 +81,8 @@ def rotation_and_derivatives(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
 
 def angular_velocity_map(angles: np.ndarray) -> np.ndarray:
-    """E such that omega = E [phi', theta', psi'] for R = Rz(psi) Ry(theta) Rx(phi).
+    """
+    E such that omega = E [phi', theta', psi'] for R = Rz(psi) Ry(theta) Rx(phi).
 
     omega (base frame) = psi' e_z + theta' Rz(psi) e_y + phi' Rz(psi) Ry(theta) e_x.
     """
@@ -94,7 +98,8 @@ PULLEY_AXIS_EPS = 1e-6
 
 @njit(cache=True)
 def _pulley_core(d, w, e1, rho):
-    """Swivel-pulley geometry of one cable from d = B_i - A_i (base frame).
+    """
+    Swivel-pulley geometry of one cable from d = B_i - A_i (base frame).
 
     The geometry of WireX's ``CKinematics::doInverseKinematicsPulleyEx``
     (A. Pott). In the pulley plane (radial unit vector ``h`` from the swivel
@@ -151,7 +156,8 @@ def _pulley_core(d, w, e1, rho):
 
 @njit(cache=True)
 def _pulley_geometry(d, w, e1, rho, u, nv):
-    """Pulley cable from d = B_i - A_i: u_i into ``u`` (may be ``d``), plane normal into ``nv``.
+    """
+    Pulley cable from d = B_i - A_i: u_i into ``u`` (may be ``d``), plane normal into ``nv``.
 
     Returns (bad, full length rho beta + lf, free length lf, kappa); see
     :func:`_pulley_core`.
@@ -168,7 +174,8 @@ def _pulley_geometry(d, w, e1, rho, u, nv):
 
 @njit(cache=True)
 def pulley_states(d, params, out):
-    """Pulley geometry of every cable for d = B_i - A_i (m, 3), into ``out`` (m, 12).
+    """
+    Pulley geometry of every cable for d = B_i - A_i (m, 3), into ``out`` (m, 12).
 
     Row i: [C_i - A_i (3), u_i (3), full length, free length, beta, kappa,
     degenerate (0/1), 0]; straight cables (rho = 0) get C_i = A_i.
@@ -208,7 +215,8 @@ def pulley_states(d, params, out):
 
 @njit(cache=True)
 def first_degenerate_pulley(pose, params):
-    """1-based index of the first cable whose pulley geometry is degenerate at ``pose``, 0 if none.
+    """
+    1-based index of the first cable whose pulley geometry is degenerate at ``pose``, 0 if none.
 
     Degenerate: B_i within 2 rho_i of the pulley centre or within
     :data:`PULLEY_AXIS_EPS` of the swivel axis (see :func:`_pulley_core`).
@@ -236,7 +244,8 @@ def first_degenerate_pulley(pose, params):
 
 @njit(cache=True)
 def evaluate_kernel(pose, t, lengths_hat, wrench_n, use_com, params, want_jacobian, res, J):
-    """Residuals (m+6,) into ``res`` and, if ``want_jacobian``, their Jacobian into J.
+    """
+    Residuals (m+6,) into ``res`` and, if ``want_jacobian``, their Jacobian into J.
 
     Compiled (numba) because it runs several times per message at 1 kHz; the
     loop over cables is compiled code. ``params`` is
@@ -416,7 +425,8 @@ def evaluate_kernel(pose, t, lengths_hat, wrench_n, use_com, params, want_jacobi
 
 @njit(cache=True)
 def solve_small(A, b, x):
-    """Solve A x = b (small dense system) by Gaussian elimination with partial
+    """
+    Solve A x = b (small dense system) by Gaussian elimination with partial
     pivoting, into ``x``. Returns False if A is singular or not finite.
 
     Hand-written rather than np.linalg.solve: for 10x10 systems the LAPACK
@@ -427,8 +437,10 @@ def solve_small(A, b, x):
 
 @njit(cache=True)
 def solve_small_work(A, b, x, M):
-    """:func:`solve_small` with a caller's (n, n) work matrix ``M`` (overwritten):
-    no allocation, for the solvers' per-message kernels. ``A`` is left unchanged."""
+    """
+    :func:`solve_small` with a caller's (n, n) work matrix ``M`` (overwritten):
+    no allocation, for the solvers' per-message kernels. ``A`` is left unchanged.
+    """
     n = b.size
     M[:, :] = A
     x[:] = b
@@ -471,18 +483,20 @@ def _swivel_frames(axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 class KinetostaticModel:
-    """Kinetostatics of one robot, vectorized over its m cables.
+    """
+    Kinetostatics of one robot, vectorized over its m cables.
 
     Parameters
     ----------
     robot : Robot
     mu : float
         Weight of the wrench term in the loss, eq. (10) (Table 1: 50).
+
     """
 
     def __init__(self, robot: Robot, mu: float = 50.0):
         if not np.isfinite(mu) or mu <= 0:
-            raise ValueError(f"mu must be a positive number, got {mu}")
+            raise ValueError(f'mu must be a positive number, got {mu}')
         self.robot = robot
         self.mu = float(mu)
         self.num_cables = robot.num_cables
@@ -530,7 +544,8 @@ class KinetostaticModel:
         return POSE_SIZE + self.num_cables
 
     def gravity_wrench(self, pose: np.ndarray | None = None) -> np.ndarray:
-        """Wrench of the platform's weight at P, base frame, shape (6,) [N, N m].
+        """
+        Wrench of the platform's weight at P, base frame, shape (6,) [N, N m].
 
         The torque is that of the centre of mass (platform frame) at the
         orientation of ``pose``; with ``pose=None`` the zero orientation.
@@ -540,7 +555,8 @@ class KinetostaticModel:
         return np.concatenate([self.gravity_force, torque])
 
     def cable_geometry(self, pose: np.ndarray):
-        """Loop closure (eqs. 1, 6-7) at a pose, the numpy path off the hot loop.
+        """
+        Loop closure (eqs. 1, 6-7) at a pose, the numpy path off the hot loop.
 
         Returns
         -------
@@ -551,12 +567,13 @@ class KinetostaticModel:
             Unit vectors from C_i to B_i (C_i = A_i without pulley), base frame.
         lengths : array, shape (m,)
             Elongated lengths l_i, m (with a pulley: rho beta + |B_i - C_i|).
+
         """
         pose = np.asarray(pose, dtype=float)
         R = rotation_matrix(pose[3:6])
         rb = self.anchor_points @ R.T
         v = pose[:3] + rb - self.exit_points
-        lengths = np.sqrt(np.einsum("ij,ij->i", v, v))
+        lengths = np.sqrt(np.einsum('ij,ij->i', v, v))
         u = v / lengths[:, None]
         if self.has_pulleys:
             state = self._pulley_state(v)
@@ -571,7 +588,8 @@ class KinetostaticModel:
         return state
 
     def pulley_geometry(self, pose: np.ndarray) -> dict:
-        """Where and how each cable runs over its swivel pulley at a pose.
+        """
+        Where and how each cable runs over its swivel pulley at a pose.
 
         Returns a dict of arrays: ``leave_points`` (m, 3) C_i, base frame, m
         (= A_i for a straight cable); ``directions`` (m, 3) unit u_i from C_i
@@ -584,33 +602,38 @@ class KinetostaticModel:
         R = rotation_matrix(pose[3:6])
         v = pose[:3] + self.anchor_points @ R.T - self.exit_points
         state = self._pulley_state(v)
-        gamma = np.arctan2(np.einsum("ij,ij->i", v, self.pulley_e2),
-                           np.einsum("ij,ij->i", v, self.pulley_e1))
+        gamma = np.arctan2(np.einsum('ij,ij->i', v, self.pulley_e2),
+                           np.einsum('ij,ij->i', v, self.pulley_e1))
         gamma[self.pulley_radius == 0.0] = 0.0
-        return {"leave_points": self.exit_points + state[:, 0:3], "directions": state[:, 3:6],
-                "lengths": state[:, 6], "free_lengths": state[:, 7],
-                "wrap_angles": state[:, 8], "swivel_angles": gamma,
-                "degenerate": state[:, 10] != 0.0}
+        return {'leave_points': self.exit_points + state[:, 0:3], 'directions': state[:, 3:6],
+                'lengths': state[:, 6], 'free_lengths': state[:, 7],
+                'wrap_angles': state[:, 8], 'swivel_angles': gamma,
+                'degenerate': state[:, 10] != 0.0}
 
     def cable_leave_points(self, pose: np.ndarray) -> np.ndarray:
-        """C_i, where each cable leaves its pulley toward B_i, base frame, m, shape (m, 3).
+        """
+        C_i, where each cable leaves its pulley toward B_i, base frame, m, shape (m, 3).
 
         = A_i (the exit point) for a cable without pulley.
         """
         if not self.has_pulleys:
             return self.exit_points.copy()
-        return self.pulley_geometry(pose)["leave_points"]
+        return self.pulley_geometry(pose)['leave_points']
 
     def degenerate_cables(self, pose: np.ndarray) -> list[int]:
-        """Indices of the cables whose pulley geometry is degenerate at ``pose`` (B_i within
-        2 rho_i of the pulley centre, or on the swivel axis); empty without pulleys."""
+        """
+        Indices of the cables whose pulley geometry is degenerate at ``pose`` (B_i within
+        2 rho_i of the pulley centre, or on the swivel axis); empty without pulleys.
+        """
         if not self.has_pulleys:
             return []
-        return [int(i) for i in np.flatnonzero(self.pulley_geometry(pose)["degenerate"])]
+        return [int(i) for i in np.flatnonzero(self.pulley_geometry(pose)['degenerate'])]
 
     def first_degenerate_cable(self, pose: np.ndarray) -> int:
-        """Index of the first cable with degenerate pulley geometry at ``pose``, -1 if none
-        (compiled; cheap enough for every message)."""
+        """
+        Index of the first cable with degenerate pulley geometry at ``pose``, -1 if none
+        (compiled; cheap enough for every message).
+        """
         if not self.has_pulleys:
             return -1
         return first_degenerate_pulley(np.ascontiguousarray(pose, dtype=float), self.params) - 1
@@ -624,7 +647,8 @@ class KinetostaticModel:
         return self.elongated_lengths(pose) / (1.0 + np.asarray(tensions, float) / self.axial_stiffness)
 
     def elastic_tensions(self, pose: np.ndarray, undeformed_lengths: np.ndarray) -> np.ndarray:
-        """Tensions of cables of undeformed lengths l_a stretched to the pose (eq. 2), N, (m,).
+        """
+        Tensions of cables of undeformed lengths l_a stretched to the pose (eq. 2), N, (m,).
 
         Negative where the cable would be shorter than its rest length (slack).
         """
@@ -642,7 +666,8 @@ class KinetostaticModel:
 
     # -------------------------------------------------------------- residuals
     def residuals(self, pose, tensions, undeformed_lengths, wrench=None) -> np.ndarray:
-        """Dimensionless residuals whose squared norm is the loss (10), shape (m+6,).
+        """
+        Dimensionless residuals whose squared norm is the loss (10), shape (m+6,).
 
         ``[(l_hat - xi(s, t)) / r ; sqrt(mu) (w_e - W(s) t) / (m_E g)]``,
         w_e with torques divided by r. ``wrench=None``: gravity at ``pose``.
@@ -687,7 +712,8 @@ class KinetostaticModel:
         return self.gravity_force if wrench is None else np.asarray(wrench, float)[:3]
 
     def potential_energy(self, pose, undeformed_lengths, wrench=None) -> float:
-        """Potential energy at fixed undeformed lengths, J.
+        """
+        Potential energy at fixed undeformed lengths, J.
 
         Elastic energy of the taut cables, ``sum k_i / 2 (l_i - l_ai)^2`` with
         ``k_i = E_0 A_0 / l_ai``, plus the work potential of the external force
@@ -711,17 +737,19 @@ class KinetostaticModel:
         tension = self.axial_stiffness * np.maximum(lengths - la, 0.0) / la
         dl = np.empty((self.num_cables, 6))
         dl[:, :3] = u
-        dl[:, 3:] = np.einsum("ma,kab,mb->mk", u, dR, self.anchor_points)
+        dl[:, 3:] = np.einsum('ma,kab,mb->mk', u, dR, self.anchor_points)
         grad = tension @ dl
         f = self._external_force(wrench)
         grad[:3] -= f
         if wrench is None:
-            grad[3:] -= np.einsum("a,kab,b->k", f, dR, self.center_of_mass)
+            grad[3:] -= np.einsum('a,kab,b->k', f, dR, self.center_of_mass)
         return grad
 
     def energy_hessian(self, pose, undeformed_lengths, wrench=None, step: float = 1e-6) -> np.ndarray:
-        """Hessian of the potential energy w.r.t. the pose, (6, 6), by central
-        differences of the analytic gradient (off the hot path: stability checks)."""
+        """
+        Hessian of the potential energy w.r.t. the pose, (6, 6), by central
+        differences of the analytic gradient (off the hot path: stability checks).
+        """
         pose = np.asarray(pose, dtype=float)
         H = np.empty((6, 6))
         for k in range(6):
@@ -732,7 +760,8 @@ class KinetostaticModel:
         return 0.5 * (H + H.T)
 
     def stability_eigenvalue(self, pose, undeformed_lengths, wrench=None) -> float:
-        """Smallest eigenvalue of the energy Hessian; > 0 means a stable equilibrium.
+        """
+        Smallest eigenvalue of the energy Hessian; > 0 means a stable equilibrium.
 
         Units are mixed (N/m, N, N m) as the pose coordinates are; only its sign
         and order of magnitude are meaningful.

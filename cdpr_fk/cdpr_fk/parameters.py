@@ -33,8 +33,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Sequence
 
-import numpy as np
 from numba import njit
+import numpy as np
 
 from .kinetostatics import evaluate_kernel, KinetostaticModel
 from .robot import Robot

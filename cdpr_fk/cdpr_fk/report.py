@@ -1,4 +1,5 @@
-"""Scoring and report of FK estimates against ground truth (no rclpy).
+"""
+Scoring and report of FK estimates against ground truth (no rclpy).
 
 compare_node collects matched samples and calls these functions. Errors are
 ``estimate - truth``: positions in mm (the reported statistic is the
@@ -10,9 +11,9 @@ from __future__ import annotations
 
 import bisect
 import csv
+from dataclasses import dataclass, field
 import json
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
@@ -28,7 +29,8 @@ def wrap_angle(a):
 
 @dataclass
 class Samples:
-    """Matched samples, one row per pose pair (arrays of equal length N).
+    """
+    Matched samples, one row per pose pair (arrays of equal length N).
 
     ``est_tensions`` / ``true_tensions`` / length arrays are (N, m) with NaN
     where that sample has no value (no tension pair, or no robot model).
@@ -95,7 +97,8 @@ def _stat(values, rms: bool = False) -> dict | None:
 
 def compute_summary(s: Samples, unmatched_fk: int = 0, unmatched_ground_truth: int = 0,
                     load_cells_seen: bool | None = None, extra: dict | None = None) -> dict:
-    """The summary.json mapping (INTERFACE keys first, then per-cable details).
+    """
+    The summary.json mapping (INTERFACE keys first, then per-cable details).
 
     ``tension_error_N`` is None when no load-cell (ground-truth tension) value
     reached any sample (or ``load_cells_seen`` is False).
@@ -276,7 +279,8 @@ def write_report(report_dir: str | Path, s: Samples, summary: dict) -> dict:
 # ---------------------------------------------------------------------------
 # pairing by stamp (pure, used by compare_node)
 class StampMatcher:
-    """Pair two streams by time stamp within a tolerance (ns).
+    """
+    Pair two streams by time stamp within a tolerance (ns).
 
     ``add_a`` / ``add_b`` return the matched (a, b) payload pair or None when the
     item waits for its partner (closest pending stamp within the tolerance;

@@ -1,4 +1,5 @@
-"""Robot description: loading and validating the robot YAML file.
+"""
+Robot description: loading and validating the robot YAML file.
 
 The schema is the one in INTERFACE.md (``robot``, ``platform``,
 ``cable_properties``, ``cables``). Every error names the file and the key, so
@@ -6,8 +7,8 @@ a lab editing its own robot file is told exactly what to fix.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
+import math
 from pathlib import Path
 from typing import Any
 
@@ -16,18 +17,18 @@ import yaml
 
 GRAVITY = 9.81  # m/s^2, the paper's g (eq. 10)
 
-_ROBOTS_DIR = Path(__file__).resolve().parent / "robots"
+_ROBOTS_DIR = Path(__file__).resolve().parent / 'robots'
 
-_TOP_KEYS = {"robot", "platform", "cable_properties", "cables", "calibration"}
+_TOP_KEYS = {'robot', 'platform', 'cable_properties', 'cables', 'calibration'}
 #: Keys of the optional ``calibration:`` record written by cdpr_calibrate.
-_CALIBRATION_KEYS = {"parameter_names", "nominal_values", "fitted_values", "standard_deviations",
-                     "covariance", "tool", "recording", "nominal_robot", "simulated", "notes"}
-_ROBOT_KEYS = {"name", "base_frame", "platform_frame"}
-_PLATFORM_KEYS = {"mass", "center_of_mass", "characteristic_length"}
-_CABLE_PROPERTY_KEYS = {"elastic_modulus", "diameter", "tension_min", "tension_max"}
-_CABLE_KEYS = {"name", "joint", "exit_point", "anchor_point", "length_offset",
-               "length_per_unit", "pulley"} | _CABLE_PROPERTY_KEYS
-_PULLEY_KEYS = {"radius", "axis"}
+_CALIBRATION_KEYS = {'parameter_names', 'nominal_values', 'fitted_values', 'standard_deviations',
+                     'covariance', 'tool', 'recording', 'nominal_robot', 'simulated', 'notes'}
+_ROBOT_KEYS = {'name', 'base_frame', 'platform_frame'}
+_PLATFORM_KEYS = {'mass', 'center_of_mass', 'characteristic_length'}
+_CABLE_PROPERTY_KEYS = {'elastic_modulus', 'diameter', 'tension_min', 'tension_max'}
+_CABLE_KEYS = {'name', 'joint', 'exit_point', 'anchor_point', 'length_offset',
+               'length_per_unit', 'pulley'} | _CABLE_PROPERTY_KEYS
+_PULLEY_KEYS = {'radius', 'axis'}
 
 
 class RobotFileError(ValueError):
@@ -36,7 +37,8 @@ class RobotFileError(ValueError):
 
 @dataclass(frozen=True, eq=False)
 class Robot:
-    """A suspended CDPR with m elastic cables.
+    """
+    A suspended CDPR with m elastic cables.
 
     Attributes
     ----------
@@ -59,6 +61,7 @@ class Robot:
         Unit swivel axis of each pulley, base frame, pointing the way the
         cable travels when it reaches the exit point from the winch
         ([0, 0, 1] where there is no pulley; unused there).
+
     """
 
     name: str
@@ -80,7 +83,7 @@ class Robot:
     pulley_radius: np.ndarray = None
     pulley_axis: np.ndarray = None
     gravity: float = GRAVITY
-    source: str = field(default="<memory>")
+    source: str = field(default='<memory>')
     #: The file's ``calibration:`` record (dict) when it was written by cdpr_calibrate, else None.
     calibration: dict | None = None
 
@@ -90,11 +93,11 @@ class Robot:
         if self.pulley_radius is None:
             radius = np.zeros(m)
             radius.setflags(write=False)
-            object.__setattr__(self, "pulley_radius", radius)
+            object.__setattr__(self, 'pulley_radius', radius)
         if self.pulley_axis is None:
             axis = np.tile([0.0, 0.0, 1.0], (m, 1))
             axis.setflags(write=False)
-            object.__setattr__(self, "pulley_axis", axis)
+            object.__setattr__(self, 'pulley_axis', axis)
 
     @property
     def num_cables(self) -> int:
@@ -124,12 +127,14 @@ class Robot:
         return (np.asarray(lengths, dtype=float) - self.length_offset) / self.length_per_unit
 
 
-def packaged_robot_path(name: str = "craft_like_4c") -> Path:
-    """Path of a robot file shipped with the package (``craft_like_4c``, ``asymmetric_3c``,
-    ``craft_8c``, ``craft_like_4c_pulley``, ``mixed_pulley_4c``)."""
-    path = _ROBOTS_DIR / f"{name}.yaml"
+def packaged_robot_path(name: str = 'craft_like_4c') -> Path:
+    """
+    Path of a robot file shipped with the package (``craft_like_4c``, ``asymmetric_3c``,
+    ``craft_8c``, ``craft_like_4c_pulley``, ``mixed_pulley_4c``).
+    """
+    path = _ROBOTS_DIR / f'{name}.yaml'
     if not path.is_file():
-        available = sorted(p.stem for p in _ROBOTS_DIR.glob("*.yaml"))
+        available = sorted(p.stem for p in _ROBOTS_DIR.glob('*.yaml'))
         raise RobotFileError(f"no packaged robot {name!r}; available: {', '.join(available)}")
     return path
 
@@ -140,33 +145,33 @@ def load_robot(path: str | Path) -> Robot:
     try:
         text = path.read_text()
     except OSError as exc:
-        raise RobotFileError(f"{path}: cannot read robot file ({exc.strerror or exc})") from None
+        raise RobotFileError(f'{path}: cannot read robot file ({exc.strerror or exc})') from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise RobotFileError(f"{path}: not valid YAML ({exc})") from None
+        raise RobotFileError(f'{path}: not valid YAML ({exc})') from None
     return robot_from_dict(data, source=str(path))
 
 
-def robot_from_dict(data: Any, source: str = "<memory>") -> Robot:
+def robot_from_dict(data: Any, source: str = '<memory>') -> Robot:
     """Validate a parsed robot description (see :func:`load_robot`)."""
     where = source
 
     def fail(key: str, why: str) -> RobotFileError:
-        return RobotFileError(f"{where}: {key}: {why}")
+        return RobotFileError(f'{where}: {key}: {why}')
 
     def mapping(value: Any, key: str, allowed: set[str]) -> dict:
         if not isinstance(value, dict):
-            raise fail(key, "must be a mapping")
+            raise fail(key, 'must be a mapping')
         for k in value:
             if k not in allowed:
-                raise fail(f"{key}.{k}" if key else str(k),
+                raise fail(f'{key}.{k}' if key else str(k),
                            f"unknown key (allowed: {', '.join(sorted(allowed))})")
         return value
 
     def required(d: dict, key: str, prefix: str) -> Any:
         if key not in d:
-            raise fail(f"{prefix}.{key}" if prefix else key, "missing required key")
+            raise fail(f'{prefix}.{key}' if prefix else key, 'missing required key')
         return d[key]
 
     def number(value: Any, key: str, positive: bool = False) -> float:
@@ -176,102 +181,102 @@ def robot_from_dict(data: Any, source: str = "<memory>") -> Robot:
             try:
                 value = float(value)
             except ValueError:
-                raise fail(key, f"must be a number, got {value!r}") from None
+                raise fail(key, f'must be a number, got {value!r}') from None
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise fail(key, f"must be a number, got {value!r}")
+            raise fail(key, f'must be a number, got {value!r}')
         value = float(value)
         if not math.isfinite(value):
-            raise fail(key, "must be finite")
+            raise fail(key, 'must be finite')
         if positive and value <= 0.0:
-            raise fail(key, f"must be > 0, got {value}")
+            raise fail(key, f'must be > 0, got {value}')
         return value
 
     def vector3(value: Any, key: str) -> np.ndarray:
         if not isinstance(value, (list, tuple)) or len(value) != 3:
-            raise fail(key, f"must be a list of 3 numbers, got {value!r}")
+            raise fail(key, f'must be a list of 3 numbers, got {value!r}')
         return np.array([number(v, key) for v in value])
 
     def text(value: Any, key: str) -> str:
         if not isinstance(value, str) or not value:
-            raise fail(key, f"must be a non-empty string, got {value!r}")
+            raise fail(key, f'must be a non-empty string, got {value!r}')
         return value
 
     if data is None:
-        raise RobotFileError(f"{where}: empty robot file")
-    top = mapping(data, "", _TOP_KEYS)
-    rob = mapping(required(top, "robot", ""), "robot", _ROBOT_KEYS)
-    plat = mapping(required(top, "platform", ""), "platform", _PLATFORM_KEYS)
-    shared = mapping(required(top, "cable_properties", ""), "cable_properties", _CABLE_PROPERTY_KEYS)
-    cables = required(top, "cables", "")
+        raise RobotFileError(f'{where}: empty robot file')
+    top = mapping(data, '', _TOP_KEYS)
+    rob = mapping(required(top, 'robot', ''), 'robot', _ROBOT_KEYS)
+    plat = mapping(required(top, 'platform', ''), 'platform', _PLATFORM_KEYS)
+    shared = mapping(required(top, 'cable_properties', ''), 'cable_properties', _CABLE_PROPERTY_KEYS)
+    cables = required(top, 'cables', '')
     if not isinstance(cables, list) or not cables:
-        raise fail("cables", "must be a non-empty list (m >= 1)")
+        raise fail('cables', 'must be a non-empty list (m >= 1)')
 
-    name = text(required(rob, "name", "robot"), "robot.name")
-    base_frame = text(required(rob, "base_frame", "robot"), "robot.base_frame")
-    platform_frame = text(required(rob, "platform_frame", "robot"), "robot.platform_frame")
-    mass = number(required(plat, "mass", "platform"), "platform.mass", positive=True)
-    com = vector3(plat.get("center_of_mass", [0.0, 0.0, 0.0]), "platform.center_of_mass")
+    name = text(required(rob, 'name', 'robot'), 'robot.name')
+    base_frame = text(required(rob, 'base_frame', 'robot'), 'robot.base_frame')
+    platform_frame = text(required(rob, 'platform_frame', 'robot'), 'robot.platform_frame')
+    mass = number(required(plat, 'mass', 'platform'), 'platform.mass', positive=True)
+    com = vector3(plat.get('center_of_mass', [0.0, 0.0, 0.0]), 'platform.center_of_mass')
     for k in _CABLE_PROPERTY_KEYS:
         if k in shared:
-            number(shared[k], f"cable_properties.{k}")
+            number(shared[k], f'cable_properties.{k}')
 
     names, joints, exits, anchors, radii, axes = [], [], [], [], [], []
-    props = {k: [] for k in ("elastic_modulus", "diameter", "tension_min", "tension_max",
-                             "length_offset", "length_per_unit")}
+    props = {k: [] for k in ('elastic_modulus', 'diameter', 'tension_min', 'tension_max',
+                             'length_offset', 'length_per_unit')}
     for i, cable in enumerate(cables):
-        prefix = f"cables[{i}]"
+        prefix = f'cables[{i}]'
         cable = mapping(cable, prefix, _CABLE_KEYS)
-        names.append(text(required(cable, "name", prefix), f"{prefix}.name"))
-        prefix = f"cables[{i}] ({names[-1]})"
-        joints.append(text(required(cable, "joint", prefix), f"{prefix}.joint"))
-        exits.append(vector3(required(cable, "exit_point", prefix), f"{prefix}.exit_point"))
-        anchors.append(vector3(required(cable, "anchor_point", prefix), f"{prefix}.anchor_point"))
+        names.append(text(required(cable, 'name', prefix), f'{prefix}.name'))
+        prefix = f'cables[{i}] ({names[-1]})'
+        joints.append(text(required(cable, 'joint', prefix), f'{prefix}.joint'))
+        exits.append(vector3(required(cable, 'exit_point', prefix), f'{prefix}.exit_point'))
+        anchors.append(vector3(required(cable, 'anchor_point', prefix), f'{prefix}.anchor_point'))
         radius, axis = 0.0, np.array([0.0, 0.0, 1.0])
-        if "pulley" in cable:
-            key = f"{prefix}.pulley"
-            pulley = mapping(cable["pulley"], key, _PULLEY_KEYS)
-            radius = number(required(pulley, "radius", key), f"{key}.radius")
+        if 'pulley' in cable:
+            key = f'{prefix}.pulley'
+            pulley = mapping(cable['pulley'], key, _PULLEY_KEYS)
+            radius = number(required(pulley, 'radius', key), f'{key}.radius')
             if radius < 0.0:
-                raise fail(f"{key}.radius", f"must be >= 0, got {radius}")
-            axis = vector3(required(pulley, "axis", key), f"{key}.axis")
+                raise fail(f'{key}.radius', f'must be >= 0, got {radius}')
+            axis = vector3(required(pulley, 'axis', key), f'{key}.axis')
             norm = float(np.linalg.norm(axis))
             if not norm > 1e-12:
-                raise fail(f"{key}.axis", "must be a non-zero vector")
+                raise fail(f'{key}.axis', 'must be a non-zero vector')
             axis = axis / norm
         radii.append(radius)
         axes.append(axis)
-        for k in ("elastic_modulus", "diameter", "tension_min", "tension_max"):
+        for k in ('elastic_modulus', 'diameter', 'tension_min', 'tension_max'):
             if k in cable:
                 value = cable[k]
             elif k in shared:
                 value = shared[k]
             else:
-                raise fail(f"{prefix}.{k}", "missing required key (set it in cable_properties or on the cable)")
-            props[k].append(number(value, f"{prefix}.{k}", positive=k != "tension_min"))
-        props["length_offset"].append(number(cable.get("length_offset", 0.0), f"{prefix}.length_offset"))
-        lpu = number(cable.get("length_per_unit", 1.0), f"{prefix}.length_per_unit")
+                raise fail(f'{prefix}.{k}', 'missing required key (set it in cable_properties or on the cable)')
+            props[k].append(number(value, f'{prefix}.{k}', positive=k != 'tension_min'))
+        props['length_offset'].append(number(cable.get('length_offset', 0.0), f'{prefix}.length_offset'))
+        lpu = number(cable.get('length_per_unit', 1.0), f'{prefix}.length_per_unit')
         if lpu == 0.0:
-            raise fail(f"{prefix}.length_per_unit", "must be non-zero")
-        props["length_per_unit"].append(lpu)
-        if props["tension_min"][-1] < 0 or props["tension_min"][-1] >= props["tension_max"][-1]:
-            raise fail(f"{prefix}.tension_min", "must satisfy 0 <= tension_min < tension_max")
+            raise fail(f'{prefix}.length_per_unit', 'must be non-zero')
+        props['length_per_unit'].append(lpu)
+        if props['tension_min'][-1] < 0 or props['tension_min'][-1] >= props['tension_max'][-1]:
+            raise fail(f'{prefix}.tension_min', 'must satisfy 0 <= tension_min < tension_max')
 
-    for label, values in (("name", names), ("joint", joints)):
+    for label, values in (('name', names), ('joint', joints)):
         seen = set()
         for i, v in enumerate(values):
             if v in seen:
-                raise fail(f"cables[{i}].{label}", f"duplicate {label} {v!r}")
+                raise fail(f'cables[{i}].{label}', f'duplicate {label} {v!r}')
             seen.add(v)
 
     anchors_arr = np.array(anchors)
-    if "characteristic_length" in plat:
-        r = number(plat["characteristic_length"], "platform.characteristic_length", positive=True)
+    if 'characteristic_length' in plat:
+        r = number(plat['characteristic_length'], 'platform.characteristic_length', positive=True)
     else:
         # eq. 5: r^2 = (1/m) sum ||b_i||^2
         r = float(np.sqrt(np.mean(np.sum(anchors_arr**2, axis=1))))
         if r <= 0.0:
-            raise fail("platform.characteristic_length",
-                       "all anchor points are at P, so r cannot be derived: set it")
+            raise fail('platform.characteristic_length',
+                       'all anchor points are at P, so r cannot be derived: set it')
 
     def arr(v):
         a = np.array(v, dtype=float)
@@ -279,8 +284,8 @@ def robot_from_dict(data: Any, source: str = "<memory>") -> Robot:
         return a
 
     calibration = None
-    if "calibration" in top:
-        calibration = _check_calibration(mapping(top["calibration"], "calibration",
+    if 'calibration' in top:
+        calibration = _check_calibration(mapping(top['calibration'], 'calibration',
                                                  _CALIBRATION_KEYS), fail)
     exits_arr = np.array(exits)
     for a in (exits_arr, anchors_arr, com):
@@ -288,31 +293,31 @@ def robot_from_dict(data: Any, source: str = "<memory>") -> Robot:
     return Robot(name=name, base_frame=base_frame, platform_frame=platform_frame, mass=mass,
                  center_of_mass=com, cable_names=tuple(names), joint_names=tuple(joints),
                  exit_points=exits_arr, anchor_points=anchors_arr,
-                 elastic_modulus=arr(props["elastic_modulus"]), diameter=arr(props["diameter"]),
-                 tension_min=arr(props["tension_min"]), tension_max=arr(props["tension_max"]),
-                 length_offset=arr(props["length_offset"]),
-                 length_per_unit=arr(props["length_per_unit"]),
+                 elastic_modulus=arr(props['elastic_modulus']), diameter=arr(props['diameter']),
+                 tension_min=arr(props['tension_min']), tension_max=arr(props['tension_max']),
+                 length_offset=arr(props['length_offset']),
+                 length_per_unit=arr(props['length_per_unit']),
                  characteristic_length=r, pulley_radius=arr(radii), pulley_axis=arr(axes),
                  source=source, calibration=calibration)
 
 
 def _check_calibration(record: dict, fail) -> dict:
     """Validate the ``calibration:`` record: names, stds and covariance of one size P."""
-    names = record.get("parameter_names")
+    names = record.get('parameter_names')
     if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
-        raise fail("calibration.parameter_names", "must be a list of parameter names")
+        raise fail('calibration.parameter_names', 'must be a list of parameter names')
     size = len(names)
-    for key in ("nominal_values", "fitted_values", "standard_deviations"):
+    for key in ('nominal_values', 'fitted_values', 'standard_deviations'):
         if key in record:
             v = record[key]
             if not isinstance(v, list) or len(v) != size:
-                raise fail(f"calibration.{key}", f"must be a list of {size} numbers "
-                           "(one per parameter name)")
-    if "covariance" in record:
-        c = record["covariance"]
+                raise fail(f'calibration.{key}', f'must be a list of {size} numbers '
+                           '(one per parameter name)')
+    if 'covariance' in record:
+        c = record['covariance']
         if not isinstance(c, list) or len(c) != size or any(
                 not isinstance(row, list) or len(row) != size for row in c):
-            raise fail("calibration.covariance", f"must be {size} rows of {size} numbers")
+            raise fail('calibration.covariance', f'must be {size} rows of {size} numbers')
     return record
 
 
@@ -328,7 +333,7 @@ def robot_to_dict(robot: Robot, calibration: dict | None = None) -> dict:
         return [float(x) for x in v]
 
     shared, per_cable = {}, []
-    for key in ("elastic_modulus", "diameter", "tension_min", "tension_max"):
+    for key in ('elastic_modulus', 'diameter', 'tension_min', 'tension_max'):
         values = np.asarray(getattr(robot, key), dtype=float)
         if np.all(values == values[0]):
             shared[key] = float(values[0])
@@ -336,28 +341,28 @@ def robot_to_dict(robot: Robot, calibration: dict | None = None) -> dict:
             per_cable.append(key)
     cables = []
     for i, name in enumerate(robot.cable_names):
-        cable = {"name": name, "joint": robot.joint_names[i],
-                 "exit_point": fl(robot.exit_points[i]),
-                 "anchor_point": fl(robot.anchor_points[i]),
-                 "length_offset": float(robot.length_offset[i]),
-                 "length_per_unit": float(robot.length_per_unit[i])}
+        cable = {'name': name, 'joint': robot.joint_names[i],
+                 'exit_point': fl(robot.exit_points[i]),
+                 'anchor_point': fl(robot.anchor_points[i]),
+                 'length_offset': float(robot.length_offset[i]),
+                 'length_per_unit': float(robot.length_per_unit[i])}
         for key in per_cable:
             cable[key] = float(getattr(robot, key)[i])
         cables.append(cable)
-    data = {"robot": {"name": robot.name, "base_frame": robot.base_frame,
-                      "platform_frame": robot.platform_frame},
-            "platform": {"mass": float(robot.mass),
-                         "center_of_mass": fl(robot.center_of_mass),
-                         "characteristic_length": float(robot.characteristic_length)},
-            "cable_properties": shared, "cables": cables}
+    data = {'robot': {'name': robot.name, 'base_frame': robot.base_frame,
+                      'platform_frame': robot.platform_frame},
+            'platform': {'mass': float(robot.mass),
+                         'center_of_mass': fl(robot.center_of_mass),
+                         'characteristic_length': float(robot.characteristic_length)},
+            'cable_properties': shared, 'cables': cables}
     record = calibration if calibration is not None else robot.calibration
     if record is not None:
-        data["calibration"] = record
+        data['calibration'] = record
     return data
 
 
 def save_robot(robot: Robot, path: str | Path, calibration: dict | None = None,
-               header: str = "") -> Path:
+               header: str = '') -> Path:
     """
     Write ``robot`` as a robot file readable by :func:`load_robot`, atomically.
 
@@ -370,12 +375,12 @@ def save_robot(robot: Robot, path: str | Path, calibration: dict | None = None,
     path = Path(path)
     data = robot_to_dict(robot, calibration)
     robot_from_dict(data, source=str(path))          # what we write must load
-    comment = "".join(f"# {line}\n" for line in header.splitlines())
+    comment = ''.join(f'# {line}\n' for line in header.splitlines())
     text = comment + yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=100)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent or ".")
+    fd, tmp = tempfile.mkstemp(prefix=path.name + '.', suffix='.tmp', dir=path.parent or '.')
     try:
         os.fchmod(fd, 0o644)
-        with os.fdopen(fd, "w") as f:
+        with os.fdopen(fd, 'w') as f:
             f.write(text)
         os.replace(tmp, path)
     except BaseException:

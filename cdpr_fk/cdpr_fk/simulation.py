@@ -1,4 +1,5 @@
-"""Ground truth: the inverse geometrico-static problem and path generators.
+"""
+Ground truth: the inverse geometrico-static problem and path generators.
 
 Ground truth must come from the model, but not through the forward solvers
 under test: here the pose is (partly) prescribed and the equilibrium is
@@ -39,19 +40,22 @@ class DegeneratePulley(InfeasiblePose):
 
 
 def check_pulley_geometry(model: KinetostaticModel, pose) -> None:
-    """Raise :class:`DegeneratePulley` naming the cable(s) if the pulley geometry at
-    ``pose`` (6,) is degenerate; nothing for straight cables."""
+    """
+    Raise :class:`DegeneratePulley` naming the cable(s) if the pulley geometry at
+    ``pose`` (6,) is degenerate; nothing for straight cables.
+    """
     bad = model.degenerate_cables(pose)
     if bad:
-        names = ", ".join(model.robot.cable_names[i] for i in bad)
+        names = ', '.join(model.robot.cable_names[i] for i in bad)
         raise DegeneratePulley(
-            f"pose {np.round(pose, 4).tolist()}: degenerate pulley geometry for cable(s) {names} "
-            "(anchor point within 2 pulley radii of the pulley centre, or on the swivel axis)")
+            f'pose {np.round(pose, 4).tolist()}: degenerate pulley geometry for cable(s) {names} '
+            '(anchor point within 2 pulley radii of the pulley centre, or on the swivel axis)')
 
 
 @dataclass
 class SimulatedPath:
-    """Ground truth along a path of N samples.
+    """
+    Ground truth along a path of N samples.
 
     Attributes
     ----------
@@ -70,6 +74,7 @@ class SimulatedPath:
     times : array, shape (N,)
         s from the first sample.
     protocol : str
+
     """
 
     poses: np.ndarray
@@ -97,7 +102,8 @@ def prescribed_coordinates(num_cables: int) -> tuple[int, ...]:
 
 def gravity_equilibrium(model: KinetostaticModel, pose_guess, tensions_guess=None,
                         max_iterations: int = 50, tolerance: float = 1e-26):
-    """Solve the inverse geometrico-static problem under gravity.
+    """
+    Solve the inverse geometrico-static problem under gravity.
 
     The coordinates :func:`prescribed_coordinates` of ``pose_guess`` are kept;
     the others and the tensions are solved from W(s) t = w_e(s).
@@ -113,6 +119,7 @@ def gravity_equilibrium(model: KinetostaticModel, pose_guess, tensions_guess=Non
         If the pulley geometry at ``pose_guess`` is degenerate (names the cable).
     InfeasiblePose
         If Newton's method does not converge, or converges to negative tensions.
+
     """
     m = model.num_cables
     pose = np.array(pose_guess, dtype=float)
@@ -126,7 +133,7 @@ def gravity_equilibrium(model: KinetostaticModel, pose_guess, tensions_guess=Non
         # closest to mid-range among W t = w: t = mid + W^+ (w - W mid)
         t = mid + np.linalg.lstsq(W, w - W @ mid, rcond=None)[0]
         if np.abs(W @ t - w).max() > 1e-9 * model.weight:
-            raise InfeasiblePose(f"pose {pose.round(4).tolist()}: W t = w_e has no solution")
+            raise InfeasiblePose(f'pose {pose.round(4).tolist()}: W t = w_e has no solution')
         return pose, t
     t = (np.array(tensions_guess, dtype=float) if tensions_guess is not None
          else np.full(m, model.weight / m))
@@ -145,20 +152,21 @@ def gravity_equilibrium(model: KinetostaticModel, pose_guess, tensions_guess=Non
     r = model.residuals(pose, t, zeros, None)[m:]
     if r @ r <= 1e-20:
         return _taut(pose, t)
-    raise InfeasiblePose(f"pose {pose.round(4).tolist()}: no gravity equilibrium found")
+    raise InfeasiblePose(f'pose {pose.round(4).tolist()}: no gravity equilibrium found')
 
 
 def _taut(pose, tensions):
     if np.any(tensions < 0.0):
-        raise InfeasiblePose(f"pose {pose.round(4).tolist()}: the only equilibrium found needs "
-                             f"negative tensions {tensions.round(2).tolist()} N (no taut equilibrium)")
+        raise InfeasiblePose(f'pose {pose.round(4).tolist()}: the only equilibrium found needs '
+                             f'negative tensions {tensions.round(2).tolist()} N (no taut equilibrium)')
     return pose, tensions
 
 
 def spiral_path(model: KinetostaticModel, n: int = 50, radius: float = 0.3,
                 z_start: float = 0.7, z_end: float = 1.5, turns: float = 2.0,
                 yaw: float = 0.0) -> np.ndarray:
-    """The paper's vertical spiral in the centre of the frame (Fig. 4), shape (n, 6).
+    """
+    The paper's vertical spiral in the centre of the frame (Fig. 4), shape (n, 6).
 
     Centred under the centroid of the exit points; roll and pitch are 0 (they
     are solved under the gravity protocol). The paper gives no dimensions:
@@ -177,7 +185,8 @@ def spiral_path(model: KinetostaticModel, n: int = 50, radius: float = 0.3,
 
 
 def densify(waypoints: np.ndarray, rate_hz: float, speed: float) -> np.ndarray:
-    """Resample a polyline of poses (N, 6) at ``rate_hz`` moving at ``speed`` m/s.
+    """
+    Resample a polyline of poses (N, 6) at ``rate_hz`` moving at ``speed`` m/s.
 
     Interpolation is linear in all six coordinates, parametrized by the
     distance travelled by P.
@@ -191,10 +200,11 @@ def densify(waypoints: np.ndarray, rate_hz: float, speed: float) -> np.ndarray:
     return np.stack([np.interp(samples, arc, waypoints[:, k]) for k in range(6)], axis=1)
 
 
-def simulate_path(model: KinetostaticModel, waypoints: np.ndarray, protocol: str = "gravity",
+def simulate_path(model: KinetostaticModel, waypoints: np.ndarray, protocol: str = 'gravity',
                   tensions: np.ndarray | None = None, rate_hz: float | None = None,
                   check_stability: bool = True) -> SimulatedPath:
-    """Ground truth along waypoints (N, 6) under ``gravity`` or ``fixed_tension``.
+    """
+    Ground truth along waypoints (N, 6) under ``gravity`` or ``fixed_tension``.
 
     For ``fixed_tension`` the tension vector (m,) defaults to the gravity
     equilibrium tensions at the first waypoint. ``rate_hz`` sets ``times``
@@ -206,7 +216,7 @@ def simulate_path(model: KinetostaticModel, waypoints: np.ndarray, protocol: str
     ten = np.empty((n, m))
     wrenches = np.empty((n, 6))
     stable = np.ones(n, dtype=bool)
-    if protocol == "gravity":
+    if protocol == 'gravity':
         guess_t = None
         guess_free = waypoints[0].copy()
         for k, wp in enumerate(waypoints):
@@ -216,25 +226,25 @@ def simulate_path(model: KinetostaticModel, waypoints: np.ndarray, protocol: str
             poses[k], ten[k] = gravity_equilibrium(model, guess, guess_t)
             guess_free, guess_t = poses[k], ten[k]
             wrenches[k] = model.gravity_wrench(poses[k])
-    elif protocol == "fixed_tension":
+    elif protocol == 'fixed_tension':
         if tensions is None:
             tensions = gravity_equilibrium(model, waypoints[0])[1]
         tensions = np.asarray(tensions, dtype=float)
         if tensions.shape != (m,):
-            raise ValueError(f"fixed tensions must have shape ({m},), got {tensions.shape}")
+            raise ValueError(f'fixed tensions must have shape ({m},), got {tensions.shape}')
         poses[:] = waypoints
         ten[:] = tensions
         for k in range(n):
             wrenches[k] = model.wrench_matrix(poses[k]) @ tensions / model._wrench_norm
     else:
-        raise ValueError(f"unknown protocol {protocol!r} (expected gravity or fixed_tension)")
+        raise ValueError(f'unknown protocol {protocol!r} (expected gravity or fixed_tension)')
     for k in range(n):
         check_pulley_geometry(model, poses[k])
     elongated = np.stack([model.elongated_lengths(p) for p in poses])
     undeformed = elongated / (1.0 + ten / model.axial_stiffness)
     robot = model.robot
     in_limits = np.all((ten >= robot.tension_min) & (ten <= robot.tension_max), axis=1)
-    if protocol == "gravity" and check_stability:
+    if protocol == 'gravity' and check_stability:
         stable = np.array([model.stability_eigenvalue(p, la) > 0.0
                            for p, la in zip(poses, undeformed)])
     times = np.arange(n) / (rate_hz if rate_hz else 1.0)

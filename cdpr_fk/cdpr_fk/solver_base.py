@@ -1,4 +1,5 @@
-"""The shared base of every forward solver: result type, interface, input checks.
+"""
+The shared base of every forward solver: result type, interface, input checks.
 
 :class:`FKResult`, :class:`Solver`, :func:`make_result`, :func:`invalid_input`,
 :func:`initial_tensions`, the acceptance constants and the small compiled
@@ -8,14 +9,14 @@ so the solver modules import downward and never each other in a cycle.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 import math
 import time
-from dataclasses import dataclass, field
 
-import numpy as np
 from numba import njit
+import numpy as np
 
-from .kinetostatics import KinetostaticModel, first_degenerate_pulley
+from .kinetostatics import first_degenerate_pulley, KinetostaticModel
 
 #: Loss at or below which a solve counts as converged. Loss 1e-12 bounds the
 #: length residuals by r * 1e-6 = 0.4 um and the wrench residuals by
@@ -50,7 +51,8 @@ def output_size(num_cables: int) -> int:
 
 @dataclass(eq=False)
 class FKResult:
-    """Outcome of one forward geometrico-static solve (any solver).
+    """
+    Outcome of one forward geometrico-static solve (any solver).
 
     Attributes
     ----------
@@ -75,6 +77,7 @@ class FKResult:
     ``taut``, ``finite``, ``plausible``, ``status``. ``acceptable`` (converged,
     finite, taut and plausible: the only results a node publishes) is computed
     at construction.
+
     """
 
     pose: np.ndarray
@@ -86,9 +89,9 @@ class FKResult:
     undeformed_lengths: np.ndarray = field(repr=False)
     model: KinetostaticModel = field(repr=False)
     solve_time: float = 0.0
-    solver: str = ""
-    message: str = ""
-    min_hessian_eigenvalue: float = float("nan")
+    solver: str = ''
+    message: str = ''
+    min_hessian_eigenvalue: float = float('nan')
     acceptable: bool = field(init=False)
     #: Index of the first cable whose pulley geometry is degenerate at ``pose``, -1 if none.
     degenerate_cable: int = field(init=False)
@@ -106,9 +109,9 @@ class FKResult:
         self.degenerate_cable = self.model.first_degenerate_cable(self.pose)
         if self.degenerate_cable >= 0:
             self.acceptable = False
-            self.message += (f"; degenerate pulley geometry at cable "
-                             f"{self.model.robot.cable_names[self.degenerate_cable]} (anchor point "
-                             "within 2 pulley radii of the pulley centre, or on the swivel axis)")
+            self.message += (f'; degenerate pulley geometry at cable '
+                             f'{self.model.robot.cable_names[self.degenerate_cable]} (anchor point '
+                             'within 2 pulley radii of the pulley centre, or on the swivel axis)')
 
     @classmethod
     def from_output(cls, model: KinetostaticModel, out: np.ndarray, undeformed_lengths,
@@ -150,7 +153,7 @@ class FKResult:
     @property
     def elongated_lengths(self) -> np.ndarray:
         """l_i(s) (eq. 7), from xi = l_hat - length residual and eq. 3 (no second IK)."""
-        with np.errstate(all="ignore"):
+        with np.errstate(all='ignore'):
             return ((self.undeformed_lengths - self.length_residuals)
                     * (1.0 + self.tensions / self.model.axial_stiffness))
 
@@ -168,9 +171,9 @@ class FKResult:
 
     @property
     def max_strain(self) -> float:
-        with np.errstate(all="ignore"):
+        with np.errstate(all='ignore'):
             strain = float(np.max(self.tensions / self.model.axial_stiffness, initial=0.0))
-        return strain if np.isfinite(strain) else float("inf")
+        return strain if np.isfinite(strain) else float('inf')
 
     @property
     def taut(self) -> bool:
@@ -183,7 +186,8 @@ class FKResult:
 
     @property
     def plausible(self) -> bool:
-        """Cable strains t / (E_0 A_0) at most :data:`MAX_STRAIN`.
+        """
+        Cable strains t / (E_0 A_0) at most :data:`MAX_STRAIN`.
 
         A converged solution may need cables stretched far beyond any real
         cable's elastic range (e.g. lengths far too short for the frame); the
@@ -193,26 +197,29 @@ class FKResult:
 
     @property
     def status(self) -> str:
-        """One word for diagnostics: ok, invalid_input, non_finite, degenerate_pulley,
-        not_converged, slack or overstretched."""
-        if self.message.startswith("invalid input"):
-            return "invalid_input"
+        """
+        One word for diagnostics: ok, invalid_input, non_finite, degenerate_pulley,
+        not_converged, slack or overstretched.
+        """
+        if self.message.startswith('invalid input'):
+            return 'invalid_input'
         if not self.finite:
-            return "non_finite"
+            return 'non_finite'
         if self.degenerate_cable >= 0:
-            return "degenerate_pulley"
+            return 'degenerate_pulley'
         if not self.converged:
-            return "not_converged"
+            return 'not_converged'
         if not self.taut:
-            return "slack"
+            return 'slack'
         if not self.plausible:
-            return "overstretched"
-        return "ok"
+            return 'overstretched'
+        return 'ok'
 
 
 @njit(cache=True)
 def _finite_taut_plausible(pose, tensions, axial_stiffness, max_strain):
-    """Every pose and tension finite, every tension >= 0, every strain <= max_strain.
+    """
+    Every pose and tension finite, every tension >= 0, every strain <= max_strain.
 
     (A NaN fails every comparison, so it is caught by the tension tests.)
     """
@@ -229,21 +236,21 @@ def _finite_taut_plausible(pose, tensions, axial_stiffness, max_strain):
 
 def make_result(model: KinetostaticModel, pose, tensions, undeformed_lengths, wrench,
                 iterations: int, started: float, solver: str, accept_loss: float,
-                message: str = "", residuals: np.ndarray | None = None,
+                message: str = '', residuals: np.ndarray | None = None,
                 loss: float | None = None) -> FKResult:
     """Assemble an :class:`FKResult` from a solution (residuals and loss computed if not given)."""
     pose = np.asarray(pose, dtype=float)
     tensions = np.asarray(tensions, dtype=float)
     if residuals is None:
-        with np.errstate(all="ignore"):
+        with np.errstate(all='ignore'):
             residuals = model.residuals(pose, tensions, undeformed_lengths, wrench)
     if loss is None:
         loss = float(residuals @ residuals)
     if loss != loss:      # NaN
-        loss = float("inf")
+        loss = float('inf')
     converged = loss <= accept_loss
     if not message:
-        message = "converged" if converged else "loss above threshold"
+        message = 'converged' if converged else 'loss above threshold'
     return FKResult(pose=pose, tensions=tensions, iterations=int(iterations), loss=loss,
                     converged=converged, residuals=residuals,
                     undeformed_lengths=undeformed_lengths, model=model,
@@ -251,8 +258,10 @@ def make_result(model: KinetostaticModel, pose, tensions, undeformed_lengths, wr
 
 
 def initial_tensions(model: KinetostaticModel, pose, wrench=None) -> np.ndarray:
-    """A tension guess at a pose: least-squares solution of W t = w_e, clipped to
-    the tension range (the equilibrium tensions when the pose is right)."""
+    """
+    A tension guess at a pose: least-squares solution of W t = w_e, clipped to
+    the tension range (the equilibrium tensions when the pose is right).
+    """
     W = model.wrench_matrix(pose)
     w = model.gravity_wrench(pose) if wrench is None else np.asarray(wrench, float)
     t = np.linalg.lstsq(W, model.normalized_wrench(w), rcond=None)[0]
@@ -384,27 +393,27 @@ def invalid_input(model: KinetostaticModel, undeformed_lengths: np.ndarray, wren
             and _positive_and_finite(undeformed_lengths)
             and (wrench is None or np.shape(wrench) == (6,)
                  and _finite(np.ascontiguousarray(wrench, dtype=float)))):
-        return ""        # the common case, checked in compiled code
+        return ''        # the common case, checked in compiled code
     names = model.robot.cable_names
     if undeformed_lengths.shape != (m,):
-        return f"expected {m} undeformed lengths, got shape {undeformed_lengths.shape}"
+        return f'expected {m} undeformed lengths, got shape {undeformed_lengths.shape}'
     for i in np.flatnonzero(~np.isfinite(undeformed_lengths)):
-        return f"undeformed length of {names[i]} is {undeformed_lengths[i]}"
+        return f'undeformed length of {names[i]} is {undeformed_lengths[i]}'
     for i in np.flatnonzero(undeformed_lengths <= 0.0):
-        return f"undeformed length of {names[i]} is {undeformed_lengths[i]:.6g} m (must be > 0)"
+        return f'undeformed length of {names[i]} is {undeformed_lengths[i]:.6g} m (must be > 0)'
     if wrench is not None:
         w = np.asarray(wrench, dtype=float)
         if w.shape != (6,):
-            return f"expected a wrench of 6 values, got shape {w.shape}"
+            return f'expected a wrench of 6 values, got shape {w.shape}'
         if not np.isfinite(w).all():
-            return f"wrench is not finite: {w.tolist()}"
-    return ""
+            return f'wrench is not finite: {w.tolist()}'
+    return ''
 
 
 class Solver:
     """Common interface of the warm-started solvers (see docs/core_api.md)."""
 
-    name = "solver"
+    name = 'solver'
 
     def __init__(self, model: KinetostaticModel, accept_loss: float = DEFAULT_ACCEPT_LOSS):
         self.model = model
@@ -455,13 +464,14 @@ class Solver:
         return result
 
     def solve(self, undeformed_lengths, wrench=None) -> FKResult:
-        """Solve one message, warm-started from the last accepted solution.
+        """
+        Solve one message, warm-started from the last accepted solution.
 
         Non-finite or non-positive lengths and non-finite wrenches are not
         solved: the result says ``invalid input`` and the state is unchanged.
         """
         if not self.initialized:
-            raise RuntimeError("solver not initialized: call initialize() or use cold_start()")
+            raise RuntimeError('solver not initialized: call initialize() or use cold_start()')
         started = time.perf_counter()
         # contiguous float64: the one array type the compiled kernels are built for
         la = np.ascontiguousarray(undeformed_lengths, dtype=float)
@@ -469,10 +479,10 @@ class Solver:
         if problem:
             m = self.model.num_cables
             return FKResult(pose=np.full(6, np.nan), tensions=np.full(m, np.nan), iterations=0,
-                            loss=float("inf"), converged=False, residuals=np.full(m + 6, np.nan),
+                            loss=float('inf'), converged=False, residuals=np.full(m + 6, np.nan),
                             undeformed_lengths=np.full(m, np.nan), model=self.model,
                             solve_time=time.perf_counter() - started, solver=self.name,
-                            message=f"invalid input: {problem}")
+                            message=f'invalid input: {problem}')
         return self._solve(la, wrench, started)
 
     def _solve(self, undeformed_lengths, wrench, started) -> FKResult:  # pragma: no cover

@@ -1,4 +1,5 @@
-"""Forward geometrico-static solvers sharing one model and one result type.
+"""
+Forward geometrico-static solvers sharing one model and one result type.
 
 * ``newton``: damped Newton / Levenberg-Marquardt on the m+6 residuals of
   :class:`~cdpr_fk.kinetostatics.KinetostaticModel` with its analytic Jacobian;
@@ -13,12 +14,16 @@ from __future__ import annotations
 
 import time
 
+from numba import njit
 import numpy as np
 from scipy.optimize import least_squares
 
-from numba import njit
-
-from .kinetostatics import KinetostaticModel, evaluate_kernel, first_degenerate_pulley, solve_small_work
+from .kinetostatics import (
+    evaluate_kernel,
+    first_degenerate_pulley,
+    KinetostaticModel,
+    solve_small_work,
+)
 # The shared base, re-exported: every public name stays importable from here.
 from .solver_base import (  # noqa: F401
     DEFAULT_ACCEPT_LOSS, MAX_STRAIN, STATUS_NAMES, STATUS_OK, FKResult, FusedSolver, Solver,
@@ -191,7 +196,8 @@ def _newton_message(blob, lengths_hat, wrench, has_wrench):
 def newton_solve(model: KinetostaticModel, undeformed_lengths, wrench, pose0, tensions0,
                  max_iterations: int = 100, loss_tolerance: float = 1e-24,
                  step_tolerance: float = 1e-13, damping: float = 1e-3):
-    """Damped Newton / Levenberg-Marquardt on the square system of m+6 equations.
+    """
+    Damped Newton / Levenberg-Marquardt on the square system of m+6 equations.
 
     Each iteration tries the full Newton step J d = -r (quadratic convergence
     near the solution); if it does not lower the loss, Levenberg-Marquardt
@@ -205,6 +211,7 @@ def newton_solve(model: KinetostaticModel, undeformed_lengths, wrench, pose0, te
         [pose, tensions] at the end.
     residuals : array, shape (m+6,)
     iterations : int
+
     """
     y0 = np.concatenate([np.asarray(pose0, float), np.asarray(tensions0, float)])
     wrench_n, use_com = model.wrench_input(wrench)
@@ -214,13 +221,14 @@ def newton_solve(model: KinetostaticModel, undeformed_lengths, wrench, pose0, te
 
 
 class NewtonSolver(FusedSolver):
-    """Damped Newton / LM (:func:`newton_solve`), warm-started from the last solution.
+    """
+    Damped Newton / LM (:func:`newton_solve`), warm-started from the last solution.
 
     One compiled call per message (:func:`_newton_message`); the warm start
     [pose, tensions] lives in one buffer that the compiled code updates.
     """
 
-    name = "newton"
+    name = 'newton'
 
     def __init__(self, model, accept_loss=DEFAULT_ACCEPT_LOSS, max_iterations: int = 100,
                  loss_tolerance: float = 1e-24, step_tolerance: float = 1e-13):
@@ -281,13 +289,14 @@ class NewtonSolver(FusedSolver):
 
 
 class LeastSquaresSolver(Solver):
-    """``scipy.optimize.least_squares(method="lm")`` with the analytic Jacobian.
+    """
+    ``scipy.optimize.least_squares(method="lm")`` with the analytic Jacobian.
 
     Defaults are the paper's lsqnonlin settings (Table 1): at most 2e5
     evaluations, tolerance 1e-10 (xtol, ftol and gtol).
     """
 
-    name = "lsq"
+    name = 'lsq'
 
     def __init__(self, model, accept_loss=DEFAULT_ACCEPT_LOSS, max_iterations: int = 200000,
                  tolerance: float = 1e-10):
@@ -305,8 +314,8 @@ class LeastSquaresSolver(Solver):
             return model.residuals_and_jacobian(y[:6], y[6:], undeformed_lengths, wrench)[1]
 
         y0 = np.concatenate([self._pose, self._tensions])
-        with np.errstate(all="ignore"):
-            sol = least_squares(fun, y0, jac=jac, method="lm", xtol=self.tolerance,
+        with np.errstate(all='ignore'):
+            sol = least_squares(fun, y0, jac=jac, method='lm', xtol=self.tolerance,
                                 ftol=self.tolerance, gtol=self.tolerance,
                                 max_nfev=self.max_iterations)
         result = make_result(model, sol.x[:6], sol.x[6:], undeformed_lengths, wrench, sol.nfev,
@@ -316,18 +325,19 @@ class LeastSquaresSolver(Solver):
 
 
 def make_solver(name: str, model: KinetostaticModel, **settings) -> Solver:
-    """Build a solver by name: ``ufknn`` (default in the nodes), ``newton`` or ``lsq``.
+    """
+    Build a solver by name: ``ufknn`` (default in the nodes), ``newton`` or ``lsq``.
 
     ``settings`` are passed to the solver's constructor; see :class:`NewtonSolver`,
     :class:`LeastSquaresSolver` and :class:`cdpr_fk.ufknn.UFKNN`.
     """
-    if name == "newton":
+    if name == 'newton':
         return NewtonSolver(model, **settings)
-    if name == "lsq":
+    if name == 'lsq':
         return LeastSquaresSolver(model, **settings)
-    if name == "ufknn":
+    if name == 'ufknn':
         return UFKNN(model, **settings)
-    raise ValueError(f"unknown solver {name!r} (expected ufknn, newton or lsq)")
+    raise ValueError(f'unknown solver {name!r} (expected ufknn, newton or lsq)')
 
 
 def stability_eigenvalue(model: KinetostaticModel, pose, undeformed_lengths, wrench=None) -> float:
@@ -337,7 +347,8 @@ def stability_eigenvalue(model: KinetostaticModel, pose, undeformed_lengths, wre
 
 # --------------------------------------------------------------- cold start
 def _start_poses(model: KinetostaticModel, undeformed_lengths) -> list[np.ndarray]:
-    """Starting poses spread over the workspace under the exit points.
+    """
+    Starting poses spread over the workspace under the exit points.
 
     Positions: the centroid of the exit points' footprint and four points
     halfway to its edges; at each, the height that best matches the measured
@@ -358,7 +369,7 @@ def _start_poses(model: KinetostaticModel, undeformed_lengths) -> list[np.ndarra
             xy = centre + off
             # height per cable if it alone set z: z = a_z - sqrt(l^2 - d_xy^2) - (R b)_z
             dxy = xy + rb[:, :2] - a[:, :2]
-            under = la**2 - np.einsum("ij,ij->i", dxy, dxy)
+            under = la**2 - np.einsum('ij,ij->i', dxy, dxy)
             z_each = a[:, 2] - rb[:, 2] - np.sqrt(np.maximum(under, 0.0))
             poses.append(np.array([xy[0], xy[1], float(np.max(z_each)), 0.0, 0.0, yaw]))
     return poses
@@ -366,7 +377,8 @@ def _start_poses(model: KinetostaticModel, undeformed_lengths) -> list[np.ndarra
 
 def cold_start(model: KinetostaticModel, undeformed_lengths, wrench=None,
                accept_loss: float = DEFAULT_ACCEPT_LOSS, max_iterations: int = 60) -> FKResult:
-    """The physically right equilibrium for given lengths, without an initial pose.
+    """
+    The physically right equilibrium for given lengths, without an initial pose.
 
     Method: damped Newton/LM (:func:`newton_solve`) from each pose of
     :func:`_start_poses`, tensions started from W t = w_e; among the converged
@@ -384,10 +396,10 @@ def cold_start(model: KinetostaticModel, undeformed_lengths, wrench=None,
     if problem:
         m = model.num_cables
         return make_result(model, np.full(6, np.nan), np.full(m, np.nan), np.full(m, np.nan), None,
-                           0, started, "cold_start", accept_loss, message=f"invalid input: {problem}")
+                           0, started, 'cold_start', accept_loss, message=f'invalid input: {problem}')
     candidates = []
     total_iterations = 0
-    with np.errstate(all="ignore"):
+    with np.errstate(all='ignore'):
         for pose0 in _start_poses(model, la):
             t0 = initial_tensions(model, pose0, wrench)
             y, r, it = newton_solve(model, la, wrench, pose0, t0, max_iterations=max_iterations)
@@ -407,20 +419,21 @@ def cold_start(model: KinetostaticModel, undeformed_lengths, wrench=None,
             candidates.append((pose, t, in_range, eig, energy))
     if not candidates:
         result = make_result(model, np.full(6, np.nan), np.full(model.num_cables, np.nan), la,
-                             wrench, total_iterations, started, "cold_start", accept_loss,
-                             message="no taut equilibrium found from any start")
+                             wrench, total_iterations, started, 'cold_start', accept_loss,
+                             message='no taut equilibrium found from any start')
         return result
     best = min(candidates, key=lambda c: (not c[2], not c[3] > 0.0, c[4]))
     result = make_result(model, best[0], best[1], la, wrench, total_iterations, started,
-                         "cold_start", accept_loss,
-                         message=f"{len(candidates)} taut equilibria found; lowest-energy "
+                         'cold_start', accept_loss,
+                         message=f'{len(candidates)} taut equilibria found; lowest-energy '
                                  f"{'stable' if best[3] > 0 else 'UNSTABLE'} one kept")
     result.min_hessian_eigenvalue = best[3]
     return result
 
 
 def warm_up(model: KinetostaticModel | None = None) -> float:
-    """Compile (or load from numba's on-disk cache) every kernel of the solve path.
+    """
+    Compile (or load from numba's on-disk cache) every kernel of the solve path.
 
     The first call of a numba kernel in a process compiles it, several
     seconds for all of them, or loads the cached machine code (~0.5 s). Nodes
@@ -431,7 +444,7 @@ def warm_up(model: KinetostaticModel | None = None) -> float:
 
     started = time.perf_counter()
     if model is None:
-        model = KinetostaticModel(load_robot(packaged_robot_path("craft_like_4c")))
+        model = KinetostaticModel(load_robot(packaged_robot_path('craft_like_4c')))
     pose = np.concatenate([model.exit_points[:, :2].mean(axis=0), [model.exit_points[:, 2].mean() - 1.5],
                            np.zeros(3)])
     tensions = initial_tensions(model, pose)
@@ -439,7 +452,7 @@ def warm_up(model: KinetostaticModel | None = None) -> float:
     from .uncertainty import CovarianceEstimator    # fk_node's per-message covariance kernel
     CovarianceEstimator(model).compute(pose, tensions, lengths, None)
     for solver in (NewtonSolver(model), UFKNN(model, hidden_nodes=4),
-                   UFKNN(model, hidden_nodes=4, optimizer="sgd", max_iterations=2)):
+                   UFKNN(model, hidden_nodes=4, optimizer='sgd', max_iterations=2)):
         solver.initialize(pose, tensions, lengths)
     model.residuals_and_jacobian(pose, tensions, lengths, np.zeros(6))
     # the cold start's Newton kernel is not the fused entry's: without this the

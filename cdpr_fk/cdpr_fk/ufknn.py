@@ -1,4 +1,5 @@
-"""The Unsupervised Forward Kinematics Neural Network (UFKNN) of Mishra & Caro 2022.
+"""
+The Unsupervised Forward Kinematics Neural Network (UFKNN) of Mishra & Caro 2022.
 
 A one-hidden-layer sigmoid network (eq. 18)
 
@@ -34,24 +35,35 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
+import numpy as np
 
-from .kinetostatics import KinetostaticModel, evaluate_kernel, solve_small_work
+from .kinetostatics import evaluate_kernel, KinetostaticModel, solve_small_work
 from .solver_base import (
-    DEFAULT_ACCEPT_LOSS, MAX_STRAIN, FKResult, FusedSolver, PackedArrays, finish_output,
-    initial_tensions, message_input_ok, output_size, segment, segment2d)
+    DEFAULT_ACCEPT_LOSS,
+    finish_output,
+    FKResult,
+    FusedSolver,
+    initial_tensions,
+    MAX_STRAIN,
+    message_input_ok,
+    output_size,
+    PackedArrays,
+    segment,
+    segment2d,
+)
 
 #: Table 1 of the paper.
-PAPER_SETTINGS = {"hidden_nodes": 160, "optimizer": "sgd", "learning_rate": 1e-4,
-                  "mu": 50.0, "loss_threshold": 0.0015}
+PAPER_SETTINGS = {'hidden_nodes': 160, 'optimizer': 'sgd', 'learning_rate': 1e-4,
+                  'mu': 50.0, 'loss_threshold': 0.0015}
 
-_DEFAULT_THRESHOLD = {"lm": 1e-12, "sgd": PAPER_SETTINGS["loss_threshold"]}
-_DEFAULT_MAX_ITERATIONS = {"lm": 50, "sgd": 20000}
+_DEFAULT_THRESHOLD = {'lm': 1e-12, 'sgd': PAPER_SETTINGS['loss_threshold']}
+_DEFAULT_MAX_ITERATIONS = {'lm': 50, 'sgd': 20000}
 
 
 class UFKNN(FusedSolver):
-    """Warm-started UFKNN solver (Algorithm 1) with ``sgd`` or ``lm`` updates.
+    """
+    Warm-started UFKNN solver (Algorithm 1) with ``sgd`` or ``lm`` updates.
 
     Parameters
     ----------
@@ -79,25 +91,26 @@ class UFKNN(FusedSolver):
     The settings are read at construction. All state (two weight sets, the
     normalization, the damping) lives in one packed array that the compiled
     per-message entry :func:`_ufknn_message` reads and updates.
+
     """
 
-    name = "ufknn"
+    name = 'ufknn'
 
-    def __init__(self, model: KinetostaticModel, hidden_nodes: int = 160, optimizer: str = "lm",
+    def __init__(self, model: KinetostaticModel, hidden_nodes: int = 160, optimizer: str = 'lm',
                  learning_rate: float = 1e-4, mu: float | None = None,
                  loss_threshold: float | None = None, max_iterations: int | None = None,
                  step_tolerance: float = 1e-13, seed: int = 0,
                  accept_loss: float = DEFAULT_ACCEPT_LOSS):
         if mu is not None and float(mu) != model.mu:
             model = KinetostaticModel(model.robot, mu=float(mu))
-        if optimizer not in ("lm", "sgd"):
-            raise ValueError(f"unknown UFKNN optimizer {optimizer!r} (expected lm or sgd)")
+        if optimizer not in ('lm', 'sgd'):
+            raise ValueError(f'unknown UFKNN optimizer {optimizer!r} (expected lm or sgd)')
         if int(hidden_nodes) < 1:
-            raise ValueError(f"hidden_nodes must be >= 1, got {hidden_nodes}")
+            raise ValueError(f'hidden_nodes must be >= 1, got {hidden_nodes}')
         threshold = _DEFAULT_THRESHOLD[optimizer] if loss_threshold is None else float(loss_threshold)
         self._ready = False
         super().__init__(model, accept_loss=max(threshold, accept_loss))
-        self.name = "ufknn" if optimizer == "lm" else "ufknn_sgd"
+        self.name = 'ufknn' if optimizer == 'lm' else 'ufknn_sgd'
         self.hidden_nodes = h = int(hidden_nodes)
         self.optimizer = optimizer
         self.learning_rate = float(learning_rate)
@@ -125,7 +138,7 @@ class UFKNN(FusedSolver):
          set0, set1, _, out) = packed.views
         self._sets = (set0, set1)
         wrench_n, use_com = model.wrench_input(None)
-        settings[:] = (0.0 if optimizer == "lm" else 1.0, threshold, self.max_iterations,
+        settings[:] = (0.0 if optimizer == 'lm' else 1.0, threshold, self.max_iterations,
                        self.step_tolerance, self.learning_rate, self.accept_loss, MAX_STRAIN,
                        model.r, float(use_com), h)
         consts[:] = np.concatenate([self._gravity_input, wrench_n,
@@ -180,8 +193,10 @@ class UFKNN(FusedSolver):
         return np.concatenate([np.asarray(undeformed_lengths, float), self._wrench_input(wrench)])
 
     def initialize(self, pose, tensions, undeformed_lengths, wrench=None) -> FKResult:
-        """Random weights, output centred on the given first pose, then train on
-        the first message (the paper's "pre-iterations")."""
+        """
+        Random weights, output centred on the given first pose, then train on
+        the first message (the paper's "pre-iterations").
+        """
         pose = np.asarray(pose, dtype=float)
         if tensions is None:
             tensions = initial_tensions(self.model, pose, wrench)
@@ -215,7 +230,7 @@ class UFKNN(FusedSolver):
 # Reassociation lets the compiler vectorize the reductions over hidden nodes
 # (without it each sum is latency-bound); no "finite-math" flags, because the
 # loops must still see NaN and inf.
-_FAST = {"reassoc", "contract"}
+_FAST = {'reassoc', 'contract'}
 
 
 @njit(cache=True, fastmath=_FAST)
@@ -292,8 +307,11 @@ def _hidden(WT, B, xn, z):
 
 @njit(cache=True)
 def _normalized_input(lengths_hat, wrench_in, x_ref, x_scale, xn):
-    """x_n = (x - x_ref) / x_scale for x = [lengths_hat, wrench_in] into ``xn``.
-    Returns 1 + |x_n|^2."""
+    """
+    x_n = (x - x_ref) / x_scale for x = [lengths_hat, wrench_in] into ``xn``.
+
+    Returns 1 + |x_n|^2.
+    """
     m = lengths_hat.size
     xx1 = 1.0
     for i in range(m + 6):
@@ -448,7 +466,8 @@ def _gram_lower(X, n, h, G):
 def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale, y_ref, S,
              wrench_n, use_com, params, loss_threshold, max_iterations, step_tolerance, lam, work,
              out):
-    """Gauss-Newton / LM in weight space (module docstring), for one message.
+    """
+    Gauss-Newton / LM in weight space (module docstring), for one message.
 
     Reads the current weights W_in^T, B_in, V_in (left unchanged) and writes
     the trained ones into W^T, B, V (flat; W is stored transposed, (n, h), so
@@ -618,7 +637,8 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale
 @njit(cache=True, fastmath=_FAST)
 def _sgd_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale, y_ref, S,
               wrench_n, use_com, params, loss_threshold, max_iterations, alpha, work, out):
-    """The paper's gradient-descent update, eqs. (15)-(17), on the buffers W^T, B, V.
+    """
+    The paper's gradient-descent update, eqs. (15)-(17), on the buffers W^T, B, V.
 
     Arguments as :func:`_lm_core`. Returns (iterations, loss).
     """

@@ -38,13 +38,13 @@ supplied; nonlinearity matters only for noise far above the mm range.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
-import numpy as np
 from numba import njit
+import numpy as np
 
-from .kinetostatics import KinetostaticModel, evaluate_kernel
+from .kinetostatics import evaluate_kernel, KinetostaticModel
 
 #: Names of the 6 pose-covariance coordinates, in order.
 POSE_COVARIANCE_AXES = ('x', 'y', 'z', 'rot_x', 'rot_y', 'rot_z')
@@ -487,6 +487,7 @@ def nees_scores(errors, covariances, rank_tolerance: float = 1e-9,
     chi-square(sum k_i) / N; the two-sided ``confidence`` interval of that
     mean is reported and ``consistent`` says whether the mean lies in it.
     Samples with a non-finite error or covariance are skipped (counted).
+
     """
     from scipy.stats import chi2
 

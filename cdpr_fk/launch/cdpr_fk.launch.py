@@ -1,4 +1,5 @@
-"""Launch fk_node in /cdpr, optionally with replay_node and compare_node.
+"""
+Launch fk_node in /cdpr, optionally with replay_node and compare_node.
 
     ros2 launch cdpr_fk cdpr_fk.launch.py
     ros2 launch cdpr_fk cdpr_fk.launch.py bag:=/path/run.mcap report_dir:=/tmp/report
@@ -36,7 +37,8 @@ READY_TEXT = 'cdpr_fk ready'
 
 
 class StartOnReadyLine:
-    """OnProcessIO callback: the given actions, once, when a line holds ``text``.
+    """
+    OnProcessIO callback: the given actions, once, when a line holds ``text``.
 
     Output arrives in chunks that need not end at a line break; a line split
     over two chunks is still seen.

@@ -32,12 +32,12 @@ Usage::
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 import heapq
 import os
+from pathlib import Path
 import re
 import sys
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Iterable, Iterator, NamedTuple
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'

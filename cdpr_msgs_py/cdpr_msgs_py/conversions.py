@@ -1,4 +1,5 @@
-"""numpy <-> ROS message conversions for cdpr_fk (the only place that does them).
+"""
+Numpy <-> ROS message conversions for cdpr_fk (the only place that does them).
 
 Conventions (INTERFACE.md, REP 103): SI units; a pose is the (6,) array
 ``[x, y, z, roll, pitch, yaw]`` with ``R = Rz(yaw) Ry(pitch) Rx(roll)``;
@@ -16,9 +17,9 @@ import array
 import math
 from typing import Iterable, NamedTuple, Sequence
 
-import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, WrenchStamped
+import numpy as np
 from sensor_msgs.msg import JointState
 
 # ---------------------------------------------------------------------------
@@ -131,7 +132,8 @@ def quaternion_to_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
 # ---------------------------------------------------------------------------
 # JointState (input) -> arrays matched by name
 class JointNameMatcher:
-    """Match the entries of JointState messages to a fixed list of names.
+    """
+    Match the entries of JointState messages to a fixed list of names.
 
     The name -> index map is built once; the index array of the last seen
     ``msg.name`` list is cached, so a stream with a constant name order costs
@@ -139,8 +141,10 @@ class JointNameMatcher:
     """
 
     def __init__(self, names: Sequence[str], labels: Sequence[str] | None = None):
-        """``names``: joint names to look for (in output order); ``labels``:
-        what to call entry i in rejection messages (default: the names)."""
+        """
+        ``names``: joint names to look for (in output order); ``labels``:
+        what to call entry i in rejection messages (default: the names).
+        """
         self.names = tuple(names)
         if len(set(self.names)) != len(self.names):
             raise ValueError(f'duplicate names in {self.names}')
@@ -171,7 +175,8 @@ class JointNameMatcher:
 
     def match(self, msg: JointState, field: str = 'position'
               ) -> tuple[np.ndarray | None, Rejection | None]:
-        """Values of ``field`` ('position', 'velocity' or 'effort') in ``names`` order.
+        """
+        Values of ``field`` ('position', 'velocity' or 'effort') in ``names`` order.
 
         Rejects: empty message, a non-empty array whose length differs from
         ``name``, a missing or duplicated name, a NaN/inf matched value.
@@ -207,7 +212,8 @@ class JointNameMatcher:
 
 def joint_state_to_positions(msg: JointState, matcher: JointNameMatcher
                              ) -> tuple[np.ndarray | None, Rejection | None]:
-    """Encoder positions (m,) in cable order, or a rejection (see JointNameMatcher.match).
+    """
+    Encoder positions (m,) in cable order, or a rejection (see JointNameMatcher.match).
 
     Converting positions to undeformed lengths (length_offset +
     length_per_unit * position) and rejecting non-positive lengths is the
@@ -250,7 +256,7 @@ def joint_state_efforts_by_name(msg: JointState) -> dict[str, float]:
 def tensions_to_joint_state(cable_names: Sequence[str], tensions, elongated_lengths,
                             stamp: Time | None = None, frame_id: str | None = None,
                             out: JointState | None = None) -> JointState:
-    """name = cable names, effort = tensions (N), position = elongated lengths (m)."""
+    """Name = cable names, effort = tensions (N), position = elongated lengths (m)."""
     msg = out if out is not None else JointState()
     if out is None or len(msg.name) != len(cable_names):
         msg.name = list(cable_names)

@@ -1,4 +1,5 @@
-"""Write ROS 2 MCAP recordings the way rosbag2 (Jazzy, ``-s mcap``) does, with exact CDR.
+"""
+Write ROS 2 MCAP recordings the way rosbag2 (Jazzy, ``-s mcap``) does, with exact CDR.
 
 Writing (``McapWriter``, on the ``rosbags`` library's rosbag2 writer): header
 profile ``ros2``; one schema per message type, encoding ``ros2msg``, name
@@ -25,10 +26,10 @@ from __future__ import annotations
 
 import importlib
 import os
+from pathlib import Path
 import re
 import shutil
 import sys
-from pathlib import Path
 from typing import Sequence
 
 import yaml
@@ -172,7 +173,8 @@ def _msg_dependencies(text: str, package: str) -> list[str]:
 
 
 def message_definition(type_name: str) -> tuple[str, str]:
-    """(schema encoding, full definition text) of ``pkg/msg/Type`` as rosbag2 writes it.
+    """
+    (schema encoding, full definition text) of ``pkg/msg/Type`` as rosbag2 writes it.
 
     Dependencies are resolved recursively, each one appended once (depth
     first) after ``'=' * 80`` and ``MSG: pkg/Type``. When the type has no
@@ -240,7 +242,7 @@ def _duration_dict(d) -> dict:
 
 
 def qos_profile_to_dict(qos) -> dict:
-    """rclpy QoSProfile -> the mapping rosbag2 stores for one offered profile."""
+    """Rclpy QoSProfile -> the mapping rosbag2 stores for one offered profile."""
     def key(policy) -> str:
         return policy.name.lower()
     return {
@@ -290,7 +292,8 @@ def _duration(value):
 
 
 def qos_profiles_from_yaml(text: str) -> list:
-    """``offered_qos_profiles`` YAML (integer or string policies) -> list of rclpy QoSProfile.
+    """
+    ``offered_qos_profiles`` YAML (integer or string policies) -> list of rclpy QoSProfile.
 
     Raises ValueError on text that is not such a list.
     """
@@ -305,7 +308,8 @@ def qos_profiles_from_yaml(text: str) -> list:
 
 
 def qos_profiles_from_dicts(items: Sequence[dict]) -> list:
-    """rosbag2 offered QoS mappings (integer or string policies) -> list of rclpy QoSProfile.
+    """
+    rosbag2 offered QoS mappings (integer or string policies) -> list of rclpy QoSProfile.
 
     Raises ValueError on an entry that is not such a mapping.
     """
@@ -350,7 +354,8 @@ def default_offered_qos(depth: int = 1000):
 # ---------------------------------------------------------------------------
 # exact CDR
 def register_definition(typestore, type_name: str, encoding: str, text: str) -> None:
-    """Register ``type_name`` and its dependencies from a rosbag2 definition text.
+    """
+    Register ``type_name`` and its dependencies from a rosbag2 definition text.
 
     ``encoding`` is ``ros2msg`` or ``ros2idl``; ``typestore`` is a
     ``rosbags.typesys`` store. Raises MessageTypeError when the text does not parse.
@@ -371,7 +376,8 @@ def register_definition(typestore, type_name: str, encoding: str, text: str) -> 
 
 
 def canonical_cdr(data: bytes, type_name: str, typestore) -> bytes:
-    """The exact CDR serialization of the message that ``data`` encodes.
+    """
+    The exact CDR serialization of the message that ``data`` encodes.
 
     ``data``: CDR bytes (4-byte encapsulation header, then the message) that may
     carry uninitialized padding and trailing bytes, as rclpy 7.1.6's
@@ -406,7 +412,8 @@ def _rosbags_qos(profiles: Sequence) -> list:
 # ---------------------------------------------------------------------------
 # writing
 class McapWriter:
-    """Write a single-file ROS 2 MCAP recording as rosbag2 does (see the module doc).
+    """
+    Write a single-file ROS 2 MCAP recording as rosbag2 does (see the module doc).
 
     ``add(topic, msg, log_time_ns)`` registers the schema and channel of a
     topic on first use. ``rosbags`` writes a bag directory; it is built in
@@ -444,7 +451,8 @@ class McapWriter:
         self.message_count = 0
 
     def add_channel(self, topic: str, type_name: str, qos_profiles: Sequence | None = None):
-        """Register ``topic`` with type ``pkg/msg/Type`` (idempotent); returns its connection.
+        """
+        Register ``topic`` with type ``pkg/msg/Type`` (idempotent); returns its connection.
 
         ``qos_profiles``: offered QoS (rclpy QoSProfile or rosbag2 mappings),
         default one reliable / volatile / keep_last(1000) profile.
@@ -470,7 +478,8 @@ class McapWriter:
         return conn
 
     def add(self, topic: str, msg, log_time_ns: int, type_name: str | None = None) -> None:
-        """Append one message: a ROS message, or CDR bytes together with ``type_name``.
+        """
+        Append one message: a ROS message, or CDR bytes together with ``type_name``.
 
         The message is written as its exact CDR serialization (``canonical_cdr``).
         """

@@ -1,4 +1,5 @@
-"""QoS profiles shared by the cdpr_fk nodes.
+"""
+QoS profiles shared by the cdpr_fk nodes.
 
 All data topics are RELIABLE / KEEP_LAST with a deep queue so that a 1 kHz
 replay (``replay_node rate:=0`` or recorded speed) loses nothing between a

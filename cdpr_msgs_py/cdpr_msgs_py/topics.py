@@ -1,4 +1,5 @@
-"""Topic names of the cdpr_fk interface (see INTERFACE.md).
+"""
+Topic names of the cdpr_fk interface (see INTERFACE.md).
 
 Relative names resolve inside the node's namespace (usually ``/cdpr``);
 absolute names are global. ``RECORDED_*`` are the names as they appear in the

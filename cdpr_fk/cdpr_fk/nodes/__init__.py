@@ -1,4 +1,5 @@
-"""ROS 2 nodes of cdpr_fk (one node per module, each with main()).
+"""
+ROS 2 nodes of cdpr_fk (one node per module, each with main()).
 
 Importing this package (which every console script does first) limits
 numpy's BLAS to one thread: the per-message work is tiny, and BLAS worker
@@ -8,5 +9,5 @@ setting wins.
 """
 import os
 
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
+    os.environ.setdefault(_var, '1')

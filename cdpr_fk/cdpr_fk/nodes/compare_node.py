@@ -1,4 +1,5 @@
-"""compare_node (node name ``cdpr_compare``): score FK output against ground truth.
+"""
+compare_node (node name ``cdpr_compare``): score FK output against ground truth.
 
 Subscribes ``platform_pose`` / ``cable_tensions`` (relative: fk_node's
 output) and the ground truth ``/laser_tracker/pose`` (PoseStamped) and
@@ -16,14 +17,13 @@ from __future__ import annotations
 
 import bisect
 import os
+from pathlib import Path
 import sys
 import tempfile
 import time
-from pathlib import Path
-
-import numpy as np
 
 from cdpr_fk import report
+import numpy as np
 
 NODE_NAME = 'cdpr_compare'
 DEFAULTS = {
@@ -41,7 +41,8 @@ EXIT_TOO_FEW_SAMPLES = 2
 
 
 def sample_count_problem(matched: int, expected: int, counts: dict) -> str | None:
-    """The warning for a report with no (or too few) matched samples; None if none is due.
+    """
+    The warning for a report with no (or too few) matched samples; None if none is due.
 
     ``counts`` are the messages received per stream (``Collector.counts``).
     """
@@ -67,7 +68,7 @@ def prepare_report_dir(path: str, warn=None) -> Path:
     except OSError as exc:
         fallback = Path(tempfile.mkdtemp(prefix='cdpr_compare_report_'))
         msg = (f"cannot use report_dir '{p}' ({exc.strerror or exc}); "
-               f"writing the report to {fallback} instead")
+               f'writing the report to {fallback} instead')
         (warn or (lambda m: print(f'[{NODE_NAME}] warning: {m}', file=sys.stderr)))(msg)
         return fallback
 
@@ -152,7 +153,8 @@ class Collector:
         self.covariances[int(stamp_ns)] = np.asarray(covariance, dtype=float).reshape(6, 6)
 
     def covariance_samples(self):
-        """(stamps s (K,), estimates (K, 6), truths (K, 6), covariances (K, 6, 6)) of the pairs.
+        """
+        (stamps s (K,), estimates (K, 6), truths (K, 6), covariances (K, 6, 6)) of the pairs.
 
         Only the pose pairs whose FK stamp has a published covariance.
         """

@@ -1,4 +1,5 @@
-"""fk_node (node name ``cdpr_fk``): online forward kinematics of a suspended CDPR.
+"""
+fk_node (node name ``cdpr_fk``): online forward kinematics of a suspended CDPR.
 
 Subscribes ``joint_states`` (winch encoders, matched to cables by name) and
 ``gravity_wrench``; publishes ``platform_pose``, ``cable_tensions``,
@@ -12,23 +13,22 @@ directly by the tests.
 """
 from __future__ import annotations
 
+from collections import Counter
 import gc
 import inspect
 import math
+from pathlib import Path
 import sys
 import time
-from collections import Counter
-from pathlib import Path
 from typing import Callable
-
-import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseStamped, WrenchStamped
-from geometry_msgs.msg import PoseWithCovarianceStamped
-from sensor_msgs.msg import JointState
 
 from cdpr_msgs_py import conversions as cv
 from cdpr_msgs_py import qos, topics
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from geometry_msgs.msg import PoseWithCovarianceStamped
+import numpy as np
+from sensor_msgs.msg import JointState
 
 NODE_NAME = 'cdpr_fk'
 SOLVERS = ('ufknn', 'newton', 'lsq')
@@ -136,7 +136,8 @@ def _solver_class(name: str):
 
 
 def solver_kwargs(name: str, settings: dict) -> dict:
-    """The ``ufknn.*`` settings the chosen solver's constructor accepts.
+    """
+    The ``ufknn.*`` settings the chosen solver's constructor accepts.
 
     ``ufknn.*`` settings go to the UFKNN only (newton/lsq keep their own
     defaults, tuned for them); ``loss_threshold`` maps to ``accept_loss`` if
@@ -160,7 +161,8 @@ def solver_kwargs(name: str, settings: dict) -> dict:
 
 
 class FkProcessor:
-    """Message handling of fk_node without ROS spinning.
+    """
+    Message handling of fk_node without ROS spinning.
 
     ``handle_joint_state(msg)`` returns ``(pose_msg, tension_msg)`` for an
     accepted message or ``None``; ``handle_wrench(msg)`` stores a valid
@@ -421,7 +423,8 @@ class FkProcessor:
         self._seed_request = SEED_COLD_START
 
     def request_initial_pose(self, pose, frame_id: str = '') -> bool:
-        """Solve the next message from ``pose`` [x, y, z, roll, pitch, yaw] (m, rad, base frame).
+        """
+        Solve the next message from ``pose`` [x, y, z, roll, pitch, yaw] (m, rad, base frame).
 
         That chooses the equilibrium branch the warm start then follows. A
         pose that is not finite, or in a frame other than the base frame
@@ -444,7 +447,8 @@ class FkProcessor:
         return True
 
     def _solve_seed_request(self, lengths, wrench):
-        """Solve from the requested initial pose, else by a cold start; result or None.
+        """
+        Solve from the requested initial pose, else by a cold start; result or None.
 
         A pose that does not converge falls back to a cold start; the request
         is cleared once a message is solved (a failed cold start leaves a cold
@@ -753,7 +757,7 @@ def _make_node_class():
             self.get_logger().info(
                 f"cdpr_fk ready: robot '{robot.name}' ({robot.num_cables} cables, {robot.source}), "
                 f"solver {p['solver']}, {initial_txt}, input {self.resolve_topic_name(topics.JOINT_STATES)}, "
-                f"kernels ready in {warm_up_s:.2f} s")
+                f'kernels ready in {warm_up_s:.2f} s')
 
         def _declare_uncertainty_parameters(self) -> None:
             """Declare the uncertainty.* parameters and configure the processor's covariance."""
@@ -887,7 +891,7 @@ def _make_node_class():
             try:
                 markers_rate, tf_rate = float(p['markers_rate']), float(p['tf_rate'])
             except (TypeError, ValueError):
-                raise ConfigError(f"parameters markers_rate and tf_rate must be numbers (Hz), got "
+                raise ConfigError(f'parameters markers_rate and tf_rate must be numbers (Hz), got '
                                   f"{p['markers_rate']!r} and {p['tf_rate']!r}") from None
             if not isinstance(p['publish_tf'], bool):
                 raise ConfigError('parameter publish_tf must be true or false, got '
@@ -915,10 +919,10 @@ def _make_node_class():
                     from tf2_msgs.msg import TFMessage
                 except ImportError:
                     self.get_logger().info(
-                        f"publish_tf: tf2_msgs cannot be imported, so no {robot.base_frame} -> "
-                        f"{robot.platform_frame} transform on {topics.TF} (install tf2_msgs, "
-                        "e.g. ros-jazzy-tf2-msgs; cable_markers and platform_pose are in "
-                        "the base frame and need no TF)")
+                        f'publish_tf: tf2_msgs cannot be imported, so no {robot.base_frame} -> '
+                        f'{robot.platform_frame} transform on {topics.TF} (install tf2_msgs, '
+                        'e.g. ros-jazzy-tf2-msgs; cable_markers and platform_pose are in '
+                        'the base frame and need no TF)')
                 else:
                     # tf2_ros.TransformBroadcaster's QoS: reliable, volatile, depth 100
                     self.tf_pub = self.create_publisher(TFMessage, topics.TF,

@@ -1,4 +1,5 @@
-"""A lean spin loop for one node whose hot subscriptions arrive at 1 kHz.
+"""
+A lean spin loop for one node whose hot subscriptions arrive at 1 kHz.
 
 rclpy's executors rebuild their whole wait set in Python on every wake-up
 (every subscription, service, timer and event handler of the node is
@@ -18,8 +19,8 @@ starts are not waited on by the lean loop (fk_node creates none).
 """
 from __future__ import annotations
 
-import time
 from contextlib import ExitStack
+import time
 
 
 def _run(coroutine_or_value) -> None:
@@ -35,7 +36,8 @@ def _run(coroutine_or_value) -> None:
 
 
 def spin(node, hot: dict, wake_period: float = 0.1, max_drain: int = 100) -> None:
-    """Spin ``node`` until its context shuts down (SIGINT included).
+    """
+    Spin ``node`` until its context shuts down (SIGINT included).
 
     Parameters
     ----------
@@ -52,6 +54,7 @@ def spin(node, hot: dict, wake_period: float = 0.1, max_drain: int = 100) -> Non
 
     Clients and callbacks that await futures are not supported (fk_node has
     none); rclpy's executors remain the general tool.
+
     """
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
     from rclpy.signals import SignalHandlerGuardCondition

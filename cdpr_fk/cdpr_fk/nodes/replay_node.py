@@ -1,4 +1,5 @@
-"""replay_node (node name ``cdpr_replay``): play a rosbag2 bag as ``ros2 bag play`` does.
+"""
+replay_node (node name ``cdpr_replay``): play a rosbag2 bag as ``ros2 bag play`` does.
 
 ``bag`` is any form :mod:`cdpr_msgs_py.bags` reads: a bag directory with
 ``metadata.yaml`` (split files played in order; mcap or sqlite3 storage;
@@ -85,7 +86,7 @@ class Replayer:
                  clock: bool, wait_for_subscribers: float):
         if not bag:
             raise ReplayError("parameter 'bag' is empty: give the bag (directory, .mcap or "
-                              ".db3), e.g. -p bag:=recordings/run.mcap")
+                              '.db3), e.g. -p bag:=recordings/run.mcap')
         if not (rate >= 0.0) or rate != rate or rate == float('inf'):
             raise ReplayError(f"parameter 'rate' must be >= 0 (got {rate})")
         self.node = node

@@ -1,4 +1,5 @@
-"""cdpr_sim: write a SIMULATED recording (MCAP) from a robot file and a path.
+"""
+cdpr_sim: write a SIMULATED recording (MCAP) from a robot file and a path.
 
 Ground truth comes from :mod:`cdpr_fk.simulation` (inverse geometrico-static
 problem: the pose is partly prescribed, the rest and the tensions solved
@@ -32,10 +33,10 @@ in each sidecar.
 from __future__ import annotations
 
 import argparse
-import shlex
-import sys
 from dataclasses import dataclass
 from pathlib import Path
+import shlex
+import sys
 
 import numpy as np
 import yaml
@@ -118,7 +119,8 @@ def perturbed_robot(nominal, tolerances: dict, seed: int):
 def calibration_pose_waypoints(model, count: int, seed: int, rate_hz: float, hold_s: float,
                                transition_s: float, half_size=(0.4, 0.3), z_range=(0.75, 1.45),
                                yaw_max: float = 0.04):
-    """``count`` random feasible static poses (gravity equilibria in limits, stable), with holds.
+    """
+    ``count`` random feasible static poses (gravity equilibria in limits, stable), with holds.
 
     Positions uniform in a box centred under the exit points (half sizes in m), heights in
     ``z_range``, yaw uniform in +-``yaw_max`` rad; infeasible draws are skipped.
@@ -151,7 +153,8 @@ def _smoothstep(u):
 
 def static_pose_waypoints(model, rate_hz: float, hold_s: float, transition_s: float,
                           poses=STATIC_POSES) -> tuple[np.ndarray, np.ndarray]:
-    """Waypoints (N, 6) holding each static pose ``hold_s`` with smooth transitions.
+    """
+    Waypoints (N, 6) holding each static pose ``hold_s`` with smooth transitions.
 
     Returns (waypoints, pose index per sample: k while holding pose k, -1 in transit).
     """
@@ -181,7 +184,8 @@ def generate(robot_path: str, path: str = 'spiral', protocol: str = 'gravity',
              command: str | None = None, true_robot_path: str | None = None,
              perturb_seed: int | None = None, tolerances: dict | None = None,
              wrench_topic: bool = True, poses: int = 40) -> dict:
-    """Simulate and write ``out`` (.mcap) plus its sidecar ``.yaml``; returns the sidecar dict.
+    """
+    Simulate and write ``out`` (.mcap) plus its sidecar ``.yaml``; returns the sidecar dict.
 
     With ``true_robot_path`` or ``perturb_seed`` the data come from a "true" robot that
     differs from ``robot_path`` (the nominal file): that robot file, or the nominal
@@ -387,7 +391,8 @@ def parse_args(argv=None):
 
 
 def regenerate(sidecars) -> int:
-    """Re-run the generator command stored in each sidecar YAML; returns the exit code.
+    """
+    Re-run the generator command stored in each sidecar YAML; returns the exit code.
 
     The commands name their ``--out`` relative to the repository root: run
     this from there (``make recordings``).
