@@ -62,7 +62,8 @@ setup(
     zip_safe=False,
     maintainer='cdpr_fk maintainers',
     maintainer_email='cdpr_fk@example.com',
-    description='Online forward kinematics for suspended cable-driven parallel robots (ROS 2 nodes).',
+    description='Online forward kinematics for suspended cable-driven parallel robots '
+                '(ROS 2 nodes).',
     license='Apache-2.0',
     tests_require=['pytest'],
     entry_points={

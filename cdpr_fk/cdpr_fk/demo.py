@@ -87,7 +87,8 @@ def main(argv=None) -> int:
     with domain_coordinator.domain_id() as domain:
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
                    ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-                   FASTDDS_BUILTIN_TRANSPORTS=os.environ.get('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4'),
+                   FASTDDS_BUILTIN_TRANSPORTS=os.environ.get('FASTDDS_BUILTIN_TRANSPORTS',
+                                                             'UDPv4'),
                    PYTHONUNBUFFERED='1')
         # One BLAS thread per node: OpenBLAS's default pool oversubscribes small machines
         # (fk_node's cold start went from ~0.5 s to 10-15 s on 2 cores).
@@ -95,8 +96,8 @@ def main(argv=None) -> int:
         env.setdefault('OMP_NUM_THREADS', '1')
         print(f'demo: ROS_DOMAIN_ID={domain}', flush=True)
         procs: dict[str, subprocess.Popen] = {}
-        logs = {name: open(log_dir / f'{name}.log', 'w') for name in ('fk_node', 'compare_node',
-                                                                     'replay_node')}
+        logs = {name: open(log_dir / f'{name}.log', 'w')
+                for name in ('fk_node', 'compare_node', 'replay_node')}
         threads = []
         try:
             procs['fk_node'] = subprocess.Popen(

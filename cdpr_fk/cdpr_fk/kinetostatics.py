@@ -426,8 +426,9 @@ def evaluate_kernel(pose, t, lengths_hat, wrench_n, use_com, params, want_jacobi
 @njit(cache=True)
 def solve_small(A, b, x):
     """
-    Solve A x = b (small dense system) by Gaussian elimination with partial
-    pivoting, into ``x``. Returns False if A is singular or not finite.
+    Solve A x = b (small dense system) into ``x`` by Gaussian elimination.
+
+    Partial pivoting. Returns False if A is singular or not finite.
 
     Hand-written rather than np.linalg.solve: for 10x10 systems the LAPACK
     call costs more than the arithmetic, and it makes compilation much slower.
@@ -643,8 +644,9 @@ class KinetostaticModel:
         return self.cable_geometry(pose)[3]
 
     def undeformed_lengths(self, pose: np.ndarray, tensions: np.ndarray) -> np.ndarray:
-        """The mapping xi(s, t) of section 4.2: undeformed lengths l_a (eq. 3), shape (m,)."""
-        return self.elongated_lengths(pose) / (1.0 + np.asarray(tensions, float) / self.axial_stiffness)
+        """Return the mapping xi(s, t) of section 4.2: undeformed lengths l_a (eq. 3), (m,)."""
+        strain = np.asarray(tensions, float) / self.axial_stiffness
+        return self.elongated_lengths(pose) / (1.0 + strain)
 
     def elastic_tensions(self, pose: np.ndarray, undeformed_lengths: np.ndarray) -> np.ndarray:
         """
@@ -656,7 +658,7 @@ class KinetostaticModel:
         return self.axial_stiffness * (self.elongated_lengths(pose) - la) / la
 
     def wrench_matrix(self, pose: np.ndarray) -> np.ndarray:
-        """Normalized wrench matrix W(s), eq. (5), shape (6, m) (torque rows / r)."""
+        """Return the normalized wrench matrix W(s), eq. (5), shape (6, m) (torque rows / r)."""
         _, rb, u, _ = self.cable_geometry(pose)
         return np.vstack([u.T, np.cross(rb, u).T / self.r])
 
@@ -675,7 +677,7 @@ class KinetostaticModel:
         return self._evaluate(pose, tensions, undeformed_lengths, wrench, jacobian=False)[0]
 
     def loss(self, pose, tensions, undeformed_lengths, wrench=None) -> float:
-        """The homogenized loss of eq. (10) (dimensionless)."""
+        """Return the homogenized loss of eq. (10) (dimensionless)."""
         r = self.residuals(pose, tensions, undeformed_lengths, wrench)
         return float(r @ r)
 
@@ -691,7 +693,7 @@ class KinetostaticModel:
         return length, wrench
 
     def wrench_input(self, wrench) -> tuple[np.ndarray, bool]:
-        """(normalized wrench [f; tau/r] (6,), whether the CoM torque is added in the kernel)."""
+        """Return (normalized wrench [f; tau/r] (6,), whether the kernel adds the CoM torque)."""
         if wrench is None:
             return self._gravity_normalized, self.has_com_offset
         return np.ascontiguousarray(wrench, dtype=float) * self._wrench_norm, False
@@ -725,7 +727,8 @@ class KinetostaticModel:
         stretch = np.maximum(self.elongated_lengths(pose) - la, 0.0)
         elastic = 0.5 * np.sum(self.axial_stiffness / la * stretch**2)
         f = self._external_force(wrench)
-        point = pose[:3] + (rotation_matrix(pose[3:6]) @ self.center_of_mass if wrench is None else 0.0)
+        com = rotation_matrix(pose[3:6]) @ self.center_of_mass if wrench is None else 0.0
+        point = pose[:3] + com
         return float(elastic - f @ point)
 
     def energy_gradient(self, pose, undeformed_lengths, wrench=None) -> np.ndarray:
@@ -745,10 +748,13 @@ class KinetostaticModel:
             grad[3:] -= np.einsum('a,kab,b->k', f, dR, self.center_of_mass)
         return grad
 
-    def energy_hessian(self, pose, undeformed_lengths, wrench=None, step: float = 1e-6) -> np.ndarray:
+    def energy_hessian(self, pose, undeformed_lengths, wrench=None,
+                       step: float = 1e-6) -> np.ndarray:
         """
-        Hessian of the potential energy w.r.t. the pose, (6, 6), by central
-        differences of the analytic gradient (off the hot path: stability checks).
+        Return the Hessian of the potential energy w.r.t. the pose, (6, 6).
+
+        By central differences of the analytic gradient (off the hot path:
+        stability checks).
         """
         pose = np.asarray(pose, dtype=float)
         H = np.empty((6, 6))

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import bisect
 import csv
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 import json
 import math
 from pathlib import Path
@@ -98,7 +98,7 @@ def _stat(values, rms: bool = False) -> dict | None:
 def compute_summary(s: Samples, unmatched_fk: int = 0, unmatched_ground_truth: int = 0,
                     load_cells_seen: bool | None = None, extra: dict | None = None) -> dict:
     """
-    The summary.json mapping (INTERFACE keys first, then per-cable details).
+    Compute the summary.json mapping (INTERFACE keys first, then per-cable details).
 
     ``tension_error_N`` is None when no load-cell (ground-truth tension) value
     reached any sample (or ``load_cells_seen`` is False).

@@ -119,7 +119,7 @@ class Robot:
         return self.mass * self.gravity
 
     def undeformed_lengths_from_positions(self, positions: np.ndarray) -> np.ndarray:
-        """Encoder positions (m,) -> undeformed lengths l_a (m,), m."""
+        """Convert encoder positions (m,) to undeformed lengths l_a (m,), m."""
         return self.length_offset + self.length_per_unit * np.asarray(positions, dtype=float)
 
     def positions_from_undeformed_lengths(self, lengths: np.ndarray) -> np.ndarray:
@@ -206,7 +206,8 @@ def robot_from_dict(data: Any, source: str = '<memory>') -> Robot:
     top = mapping(data, '', _TOP_KEYS)
     rob = mapping(required(top, 'robot', ''), 'robot', _ROBOT_KEYS)
     plat = mapping(required(top, 'platform', ''), 'platform', _PLATFORM_KEYS)
-    shared = mapping(required(top, 'cable_properties', ''), 'cable_properties', _CABLE_PROPERTY_KEYS)
+    shared = mapping(required(top, 'cable_properties', ''), 'cable_properties',
+                     _CABLE_PROPERTY_KEYS)
     cables = required(top, 'cables', '')
     if not isinstance(cables, list) or not cables:
         raise fail('cables', 'must be a non-empty list (m >= 1)')
@@ -251,9 +252,11 @@ def robot_from_dict(data: Any, source: str = '<memory>') -> Robot:
             elif k in shared:
                 value = shared[k]
             else:
-                raise fail(f'{prefix}.{k}', 'missing required key (set it in cable_properties or on the cable)')
+                raise fail(f'{prefix}.{k}', 'missing required key '
+                           '(set it in cable_properties or on the cable)')
             props[k].append(number(value, f'{prefix}.{k}', positive=k != 'tension_min'))
-        props['length_offset'].append(number(cable.get('length_offset', 0.0), f'{prefix}.length_offset'))
+        props['length_offset'].append(number(cable.get('length_offset', 0.0),
+                                             f'{prefix}.length_offset'))
         lpu = number(cable.get('length_per_unit', 1.0), f'{prefix}.length_per_unit')
         if lpu == 0.0:
             raise fail(f'{prefix}.length_per_unit', 'must be non-zero')

@@ -96,7 +96,7 @@ class SimulatedPath:
 
 
 def prescribed_coordinates(num_cables: int) -> tuple[int, ...]:
-    """Indices of the pose coordinates prescribed under gravity for m cables."""
+    """Return the indices of the pose coordinates prescribed under gravity for m cables."""
     return _PRESCRIBED_ORDER[:min(num_cables, 6)]
 
 
@@ -158,7 +158,8 @@ def gravity_equilibrium(model: KinetostaticModel, pose_guess, tensions_guess=Non
 def _taut(pose, tensions):
     if np.any(tensions < 0.0):
         raise InfeasiblePose(f'pose {pose.round(4).tolist()}: the only equilibrium found needs '
-                             f'negative tensions {tensions.round(2).tolist()} N (no taut equilibrium)')
+                             f'negative tensions {tensions.round(2).tolist()} N '
+                             '(no taut equilibrium)')
     return pose, tensions
 
 
@@ -166,7 +167,7 @@ def spiral_path(model: KinetostaticModel, n: int = 50, radius: float = 0.3,
                 z_start: float = 0.7, z_end: float = 1.5, turns: float = 2.0,
                 yaw: float = 0.0) -> np.ndarray:
     """
-    The paper's vertical spiral in the centre of the frame (Fig. 4), shape (n, 6).
+    Return the paper's vertical spiral in the centre of the frame (Fig. 4), shape (n, 6).
 
     Centred under the centroid of the exit points; roll and pitch are 0 (they
     are solved under the gravity protocol). The paper gives no dimensions:

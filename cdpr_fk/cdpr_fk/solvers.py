@@ -348,7 +348,7 @@ def stability_eigenvalue(model: KinetostaticModel, pose, undeformed_lengths, wre
 # --------------------------------------------------------------- cold start
 def _start_poses(model: KinetostaticModel, undeformed_lengths) -> list[np.ndarray]:
     """
-    Starting poses spread over the workspace under the exit points.
+    Return starting poses spread over the workspace under the exit points.
 
     Positions: the centroid of the exit points' footprint and four points
     halfway to its edges; at each, the height that best matches the measured
@@ -378,7 +378,7 @@ def _start_poses(model: KinetostaticModel, undeformed_lengths) -> list[np.ndarra
 def cold_start(model: KinetostaticModel, undeformed_lengths, wrench=None,
                accept_loss: float = DEFAULT_ACCEPT_LOSS, max_iterations: int = 60) -> FKResult:
     """
-    The physically right equilibrium for given lengths, without an initial pose.
+    Find the physically right equilibrium for given lengths, without an initial pose.
 
     Method: damped Newton/LM (:func:`newton_solve`) from each pose of
     :func:`_start_poses`, tensions started from W t = w_e; among the converged
@@ -395,8 +395,9 @@ def cold_start(model: KinetostaticModel, undeformed_lengths, wrench=None,
     problem = invalid_input(model, la, wrench)
     if problem:
         m = model.num_cables
-        return make_result(model, np.full(6, np.nan), np.full(m, np.nan), np.full(m, np.nan), None,
-                           0, started, 'cold_start', accept_loss, message=f'invalid input: {problem}')
+        return make_result(model, np.full(6, np.nan), np.full(m, np.nan), np.full(m, np.nan),
+                           None, 0, started, 'cold_start', accept_loss,
+                           message=f'invalid input: {problem}')
     candidates = []
     total_iterations = 0
     with np.errstate(all='ignore'):

@@ -194,8 +194,9 @@ class UFKNN(FusedSolver):
 
     def initialize(self, pose, tensions, undeformed_lengths, wrench=None) -> FKResult:
         """
-        Random weights, output centred on the given first pose, then train on
-        the first message (the paper's "pre-iterations").
+        Draw random weights, output centred on the given first pose, then train.
+
+        Training on the first message is the paper's "pre-iterations".
         """
         pose = np.asarray(pose, dtype=float)
         if tensions is None:

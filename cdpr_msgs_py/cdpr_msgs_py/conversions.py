@@ -142,6 +142,8 @@ class JointNameMatcher:
 
     def __init__(self, names: Sequence[str], labels: Sequence[str] | None = None):
         """
+        Map message entries to ``names``.
+
         ``names``: joint names to look for (in output order); ``labels``:
         what to call entry i in rejection messages (default: the names).
         """
@@ -168,7 +170,8 @@ class JointNameMatcher:
                 idx[i] = j
         missing = [self.labels[i] + f" (joint '{self.names[i]}')" for i in np.flatnonzero(idx < 0)]
         if missing:
-            return None, Rejection(MISSING_CABLE, 'no entry in name[] for cable ' + ', '.join(missing))
+            return None, Rejection(MISSING_CABLE,
+                                   'no entry in name[] for cable ' + ', '.join(missing))
         self._cache_names = list(msg_names)
         self._cache_index = idx
         return idx, None
@@ -213,7 +216,7 @@ class JointNameMatcher:
 def joint_state_to_positions(msg: JointState, matcher: JointNameMatcher
                              ) -> tuple[np.ndarray | None, Rejection | None]:
     """
-    Encoder positions (m,) in cable order, or a rejection (see JointNameMatcher.match).
+    Return encoder positions (m,) in cable order, or a rejection (JointNameMatcher.match).
 
     Converting positions to undeformed lengths (length_offset +
     length_per_unit * position) and rejecting non-positive lengths is the
@@ -234,7 +237,7 @@ def check_undeformed_lengths(lengths: np.ndarray, labels: Sequence[str]) -> Reje
 
 def positions_to_joint_state(names: Sequence[str], positions, stamp: Time | None = None,
                              out: JointState | None = None) -> JointState:
-    """Encoder positions -> JointState (name, position), as a driver publishes it."""
+    """Convert encoder positions to a JointState (name, position), as a driver publishes it."""
     msg = out if out is not None else JointState()
     if out is None or list(msg.name) != list(names):
         msg.name = list(names)
@@ -281,7 +284,7 @@ def make_tension_template(cable_names: Sequence[str], frame_id: str = '') -> Joi
 # WrenchStamped <-> (6,)
 def wrench_stamped_to_array(msg: WrenchStamped, out: np.ndarray | None = None
                             ) -> tuple[np.ndarray | None, Rejection | None]:
-    """WrenchStamped -> [fx, fy, fz, tx, ty, tz], rejecting NaN/inf (naming the field)."""
+    """Convert a WrenchStamped to [fx, fy, fz, tx, ty, tz], rejecting NaN/inf (naming it)."""
     f, t = msg.wrench.force, msg.wrench.torque
     vals = (f.x, f.y, f.z, t.x, t.y, t.z)
     w = out if out is not None else np.empty(6)
@@ -323,7 +326,11 @@ def pose_to_pose_stamped(pose, stamp: Time | None = None, frame_id: str | None =
 
 
 def pose_stamped_to_array(msg: PoseStamped, out: np.ndarray | None = None) -> np.ndarray:
-    """PoseStamped -> [x, y, z, roll, pitch, yaw] (NaN entries if the quaternion is zero/non-finite)."""
+    """
+    Convert a PoseStamped to [x, y, z, roll, pitch, yaw].
+
+    NaN entries if the quaternion is zero or not finite.
+    """
     p, o = msg.pose.position, msg.pose.orientation
     s = out if out is not None else np.empty(6)
     s[0], s[1], s[2] = p.x, p.y, p.z
@@ -332,7 +339,7 @@ def pose_stamped_to_array(msg: PoseStamped, out: np.ndarray | None = None) -> np
 
 
 def pose_is_finite(pose: Iterable[float]) -> bool:
-    """True if every entry of the pose is finite."""
+    """Tell whether every entry of the pose is finite."""
     return bool(np.isfinite(np.asarray(pose, dtype=np.float64)).all())
 
 

@@ -72,7 +72,8 @@ def split_type_name(type_name: str) -> tuple[str, str]:
     """``'pkg/msg/Type'`` or ``'pkg/Type'`` -> ``('pkg', 'Type')``."""
     m = _TYPE_RE.match(type_name.strip())
     if not m:
-        raise MessageTypeError(f"message type name {type_name!r} is not of the form 'pkg/msg/Type'")
+        raise MessageTypeError(
+            f"message type name {type_name!r} is not of the form 'pkg/msg/Type'")
     return m.group(1), m.group(2)
 
 
@@ -100,8 +101,8 @@ def get_message_class(type_name: str):
             f"'{pkg}.msg' ({exc.__class__.__name__}: {exc})") from None
     cls = getattr(module, name, None)
     if cls is None or not isinstance(cls, type):
-        raise MessageTypeError(
-            f"message type '{type_name}' cannot be loaded: package '{pkg}' has no message '{name}'")
+        raise MessageTypeError(f"message type '{type_name}' cannot be loaded: "
+                               f"package '{pkg}' has no message '{name}'")
     return cls
 
 
@@ -174,7 +175,7 @@ def _msg_dependencies(text: str, package: str) -> list[str]:
 
 def message_definition(type_name: str) -> tuple[str, str]:
     """
-    (schema encoding, full definition text) of ``pkg/msg/Type`` as rosbag2 writes it.
+    Return (schema encoding, full definition text) of ``pkg/msg/Type``, as rosbag2 writes it.
 
     Dependencies are resolved recursively, each one appended once (depth
     first) after ``'=' * 80`` and ``MSG: pkg/Type``. When the type has no
@@ -321,18 +322,18 @@ def qos_profiles_from_dicts(items: Sequence[dict]) -> list:
             raise ValueError('offered_qos_profiles entry is not a mapping')
         history = _policy(HistoryPolicy, item.get('history', 'keep_last'), 'history')
         depth = int(item.get('depth', 0) or 0)
-        kwargs = dict(
-            history=history,
-            depth=depth if depth > 0 else 10,
-            reliability=_policy(ReliabilityPolicy, item.get('reliability', 'reliable'),
-                                'reliability'),
-            durability=_policy(DurabilityPolicy, item.get('durability', 'volatile'),
-                               'durability'),
-            liveliness=_policy(LivelinessPolicy, item.get('liveliness', 'system_default'),
-                               'liveliness'),
-            avoid_ros_namespace_conventions=bool(item.get('avoid_ros_namespace_conventions',
-                                                          False)),
-        )
+        kwargs = {
+            'history': history,
+            'depth': depth if depth > 0 else 10,
+            'reliability': _policy(ReliabilityPolicy, item.get('reliability', 'reliable'),
+                                   'reliability'),
+            'durability': _policy(DurabilityPolicy, item.get('durability', 'volatile'),
+                                  'durability'),
+            'liveliness': _policy(LivelinessPolicy, item.get('liveliness', 'system_default'),
+                                  'liveliness'),
+            'avoid_ros_namespace_conventions': bool(item.get('avoid_ros_namespace_conventions',
+                                                             False)),
+        }
         for name in ('deadline', 'lifespan', 'liveliness_lease_duration'):
             d = _duration(item.get(name))
             if d is not None:

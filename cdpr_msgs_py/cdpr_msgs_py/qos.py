@@ -14,6 +14,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile,
 #: Queue depth of the data topics: 1 s of a 1 kHz stream.
 SENSOR_DEPTH = 1000
 
+
 def _volatile_keep_last(reliability: ReliabilityPolicy, depth: int = SENSOR_DEPTH) -> QoSProfile:
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=reliability,
                       durability=DurabilityPolicy.VOLATILE)

@@ -48,25 +48,28 @@ FAIL_SOLVER_ERROR = 'solver_error'
 #: parameter name -> (default, description). ``robot_description`` default is
 #: filled in at start-up (the packaged robot).
 PARAMETERS = {
-    'robot_description': ('', 'Robot description YAML (path); empty = the packaged craft_like_4c robot'),
+    'robot_description': ('', 'Robot description YAML (path); '
+                              'empty = the packaged craft_like_4c robot'),
     'solver': ('ufknn', "Forward-kinematics solver: 'ufknn', 'newton' or 'lsq'"),
     'ufknn.hidden_nodes': (160, 'UFKNN hidden-layer width (count)'),
     'ufknn.optimizer': ('lm', "UFKNN training optimizer: 'lm' or 'sgd'"),
     'ufknn.learning_rate': (1e-4, 'UFKNN sgd learning rate (dimensionless)'),
     'ufknn.mu': (50.0, 'Weight mu of the wrench residuals in the loss, eq. 10 (dimensionless)'),
-    'ufknn.loss_threshold': (0.0, 'UFKNN stops training when the loss (eq. 10) is at or below this '
-                                  '(dimensionless); 0 = optimizer default (lm 1e-12, sgd 0.0015)'),
+    'ufknn.loss_threshold': (0.0, 'UFKNN stops training when the loss (eq. 10) is at or below '
+                                  'this (dimensionless); 0 = optimizer default '
+                                  '(lm 1e-12, sgd 0.0015)'),
     'ufknn.max_iterations': (0, 'UFKNN iteration cap per message (count); 0 = optimizer default '
                                 '(lm 50, sgd 20000)'),
     'diagnostics_period': (1.0, 'Period of the /diagnostics status (s)'),
-    'stale_wrench_timeout': (1.0, 'Warn when the latest gravity_wrench stamp is older than the latest '
-                                  'joint_states stamp by more than this (s); 0 = never'),
+    'stale_wrench_timeout': (1.0, 'Warn when the latest gravity_wrench stamp is older than the '
+                                  'latest joint_states stamp by more than this (s); 0 = never'),
     'cold_start_after_failures': (5, 'Consecutive failed solves after which the warm start is '
                                      're-seeded by a cold start (count)'),
-    'input_reliability': ('reliable', "joint_states subscription reliability: 'reliable' or 'best_effort'"),
-    'executor': ('lean', "Spin loop: 'lean' (joint_states and gravity_wrench taken from one reused wait set, "
-                         "everything else through rclpy's executor; lower latency and CPU at 1 kHz) or "
-                         "'rclpy' (rclpy.spin)"),
+    'input_reliability': ('reliable', 'joint_states subscription reliability: '
+                                      "'reliable' or 'best_effort'"),
+    'executor': ('lean', "Spin loop: 'lean' (joint_states and gravity_wrench taken from one "
+                         "reused wait set, everything else through rclpy's executor; lower "
+                         "latency and CPU at 1 kHz) or 'rclpy' (rclpy.spin)"),
 }
 
 
@@ -137,7 +140,7 @@ def _solver_class(name: str):
 
 def solver_kwargs(name: str, settings: dict) -> dict:
     """
-    The ``ufknn.*`` settings the chosen solver's constructor accepts.
+    Return the ``ufknn.*`` settings the chosen solver's constructor accepts.
 
     ``ufknn.*`` settings go to the UFKNN only (newton/lsq keep their own
     defaults, tuned for them); ``loss_threshold`` maps to ``accept_loss`` if
@@ -187,7 +190,8 @@ class FkProcessor:
         self.robot = robot
         self.model = KinetostaticModel(robot, mu=mu)
         self.solver_name = solver
-        self.solver = make_solver(solver, self.model, **solver_kwargs(solver, solver_settings or {}))
+        self.solver = make_solver(solver, self.model,
+                                  **solver_kwargs(solver, solver_settings or {}))
         if initial_pose is not None and len(initial_pose) > 0:
             pose = np.asarray(initial_pose, dtype=float)
             if pose.shape != (6,) or not np.isfinite(pose).all():
@@ -208,7 +212,8 @@ class FkProcessor:
         # until a gravity_wrench arrives the solvers get wrench=None: the weight at the
         # solved pose (the torque of an off-centre centre of mass included)
         self._wrench_buf = np.empty(6)
-        self.wrench: np.ndarray | None = None        # None: the robot's weight (gravity at the pose)
+        # None: the robot's weight (gravity at the pose)
+        self.wrench: np.ndarray | None = None
         self.wrench_stamp_ns: int | None = None
         self.pose_msg = PoseStamped()
         self.pose_msg.header.frame_id = robot.base_frame
@@ -264,8 +269,8 @@ class FkProcessor:
         if self.last_stamp_ns is not None and ns < self.last_stamp_ns:
             self.stamp_backwards += 1
             self._log('info', 'stamp_backwards',
-                      f'joint_states stamp went backwards by {(self.last_stamp_ns - ns) * 1e-9:.6f} s '
-                      '(replay restarted?); accepted')
+                      'joint_states stamp went backwards by '
+                      f'{(self.last_stamp_ns - ns) * 1e-9:.6f} s (replay restarted?); accepted')
         self.last_stamp_ns = ns
 
         result = self._solve(lengths, self.wrench)
@@ -482,12 +487,13 @@ class FkProcessor:
 
     # ------------------------------------------------------------- diagnostics
     def wrench_is_stale(self) -> bool:
-        if self.stale_wrench_timeout <= 0 or self.wrench_stamp_ns is None or self.last_stamp_ns is None:
+        if (self.stale_wrench_timeout <= 0 or self.wrench_stamp_ns is None
+                or self.last_stamp_ns is None):
             return False
         return (self.last_stamp_ns - self.wrench_stamp_ns) * 1e-9 > self.stale_wrench_timeout
 
     def diagnostic_status(self, hardware_id: str = '') -> DiagnosticStatus:
-        """The ``cdpr_fk: solver`` status (stability computed here, not per message)."""
+        """Build the ``cdpr_fk: solver`` status (stability computed here, not per message)."""
         from cdpr_fk.solvers import stability_eigenvalue
         st = DiagnosticStatus()
         st.name = topics.FK_DIAGNOSTIC_NAME
@@ -679,8 +685,9 @@ def _make_node_class():
                 self.declare_parameter(name, default, ParameterDescriptor(description=text))
             self.declare_parameter(
                 'initial_pose', Parameter.Type.DOUBLE_ARRAY,
-                ParameterDescriptor(description='Initial pose [x, y, z, roll, pitch, yaw] (m, rad); '
-                                                'empty = cold start'))
+                ParameterDescriptor(
+                    description='Initial pose [x, y, z, roll, pitch, yaw] (m, rad); '
+                                'empty = cold start'))
             p = {name: self.get_parameter(name).value for name in PARAMETERS}
             try:
                 initial = self.get_parameter('initial_pose').value
@@ -692,10 +699,11 @@ def _make_node_class():
                 raise ConfigError(f'parameter initial_pose: expected 6 numbers, got {initial!r}')
             path = p['robot_description'] or str(packaged_robot_path())
             if p['ufknn.optimizer'] not in OPTIMIZERS:
-                raise ConfigError(f"parameter ufknn.optimizer: {p['ufknn.optimizer']!r} is not one of "
-                                  f"{', '.join(OPTIMIZERS)}")
+                raise ConfigError(f"parameter ufknn.optimizer: {p['ufknn.optimizer']!r} is not "
+                                  f"one of {', '.join(OPTIMIZERS)}")
             if p['executor'] not in EXECUTORS:
-                raise ConfigError(f"parameter executor: {p['executor']!r} is not one of {', '.join(EXECUTORS)}")
+                raise ConfigError(f"parameter executor: {p['executor']!r} is not one of "
+                                  f"{', '.join(EXECUTORS)}")
             self.executor_mode = p['executor']
             if not p['diagnostics_period'] > 0:
                 raise ConfigError('parameter diagnostics_period must be > 0 s')

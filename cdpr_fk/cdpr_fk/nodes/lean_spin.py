@@ -51,6 +51,8 @@ def spin(node, hot: dict, wake_period: float = 0.1, max_drain: int = 100) -> Non
         Other subscriptions get their own callback, one message per wake-up.
     wake_period : float
         Longest wait, s, between checks of the context.
+    max_drain : int
+        Most messages taken from one ``hot`` subscription per wake-up.
 
     Clients and callbacks that await futures are not supported (fk_node has
     none); rclpy's executors remain the general tool.

@@ -67,11 +67,11 @@ def _publisher_qos(topic: bags.TopicInfo, rate: float):
     reliability = base.reliability
     if reliability == ReliabilityPolicy.SYSTEM_DEFAULT:
         reliability = ReliabilityPolicy.RELIABLE
-    kwargs = dict(history=HistoryPolicy.KEEP_LAST,
-                  depth=max(FALLBACK_DEPTH, int(base.depth or 0)),
-                  reliability=reliability,
-                  durability=base.durability,
-                  liveliness=base.liveliness)
+    kwargs = {'history': HistoryPolicy.KEEP_LAST,
+              'depth': max(FALLBACK_DEPTH, int(base.depth or 0)),
+              'reliability': reliability,
+              'durability': base.durability,
+              'liveliness': base.liveliness}
     for name in ('deadline', 'lifespan', 'liveliness_lease_duration'):
         d = getattr(base, name)
         if d is not None and d.nanoseconds > 0:
@@ -286,11 +286,13 @@ def main(args=None) -> int:
         if isinstance(raw_topics, str):  # topics:=/a or topics:='/a,/b'
             raw_topics = raw_topics.split(',')
         if not all(isinstance(t, str) for t in raw_topics):
-            raise ReplayError(f"parameter 'topics' must be a list of topic names, not {raw_topics!r}")
+            raise ReplayError(
+                f"parameter 'topics' must be a list of topic names, not {raw_topics!r}")
         topics = [t.strip() for t in raw_topics if t.strip()]
         try:
-            replayer = Replayer(node, str(p('bag').value or ''), float(rate), bool(p('loop').value),
-                                topics, bool(p('clock').value), float(wait))
+            replayer = Replayer(node, str(p('bag').value or ''), float(rate),
+                                bool(p('loop').value), topics, bool(p('clock').value),
+                                float(wait))
         except (TypeError, ValueError) as exc:
             raise ReplayError(f'bad parameter: {exc}') from None
         replayer.run(rclpy.ok)
