@@ -44,6 +44,7 @@ class InstallAndCompileKernels(install):
             print('cdpr_fk: note: the kernels were not compiled now; run cdpr_fk_warmup after '
                   'the build, or the first fk_node start compiles them (~20 s)', flush=True)
 
+
 setup(
     name=package_name,
     version='0.1.0',

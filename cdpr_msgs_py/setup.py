@@ -15,7 +15,8 @@ setup(
     zip_safe=False,
     maintainer='cdpr_fk maintainers',
     maintainer_email='cdpr_fk@example.com',
-    description='numpy <-> ROS message conversions, topic names, QoS profiles and bags for cdpr_fk.',
+    description='numpy <-> ROS message conversions, topic names, QoS profiles and bags '
+                'for cdpr_fk.',
     license='Apache-2.0',
     tests_require=['pytest'],
 )

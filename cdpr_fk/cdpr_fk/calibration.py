@@ -84,7 +84,7 @@ class Measurements:
 
     @property
     def six_dof(self) -> bool:
-        """True when the tracker gives orientations."""
+        """Tell whether the tracker gives orientations."""
         return bool(np.isfinite(self.tracker_poses[:, 3:]).all())
 
     def subset(self, index) -> 'Measurements':
@@ -373,6 +373,7 @@ def calibrate(nominal: Robot, meas: Measurements, names: Sequence[str] | None = 
     names : list of str or None
         Parameters to identify (default :func:`default_parameter_names`).
     noise : NoiseModel or None
+        Standard deviations of the measurements (default :class:`NoiseModel`).
     prior_overrides : dict or None
         Kind -> prior std (see :func:`cdpr_fk.parameters.ParameterSet.prior_std`).
     max_iterations : int

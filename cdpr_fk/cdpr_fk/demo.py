@@ -51,11 +51,14 @@ def _pump(stream, prefix: str, sink, echo: bool) -> None:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog='python -m cdpr_fk.demo', description=__doc__.split('\n')[0])
+    # the summary line (ament_pep257 puts it on the docstring's second line)
+    ap = argparse.ArgumentParser(prog='python -m cdpr_fk.demo',
+                                 description=__doc__.strip().split('\n')[0])
     ap.add_argument('--bag', default=str(DEFAULT_BAG),
                     help='bag to replay (directory, .mcap or .db3)')
     ap.add_argument('--report-dir', default=str(DEFAULT_REPORT_DIR))
-    ap.add_argument('--robot', default=None, help='robot YAML (default: the packaged craft_like_4c)')
+    ap.add_argument('--robot', default=None,
+                    help='robot YAML (default: the packaged craft_like_4c)')
     ap.add_argument('--rate', type=float, default=1.0, help='replay rate (default 1.0)')
     args = ap.parse_args(argv)
 

@@ -19,11 +19,11 @@ Conventions (INTERFACE.md): pose ``s = [x, y, z, phi, theta, psi]`` (m, rad),
 ``R = Rz(psi) Ry(theta) Rx(phi)``; ``u_i`` points from exit point A_i to
 anchor point B_i, or, for a cable over a swivel pulley, from the point C_i
 where it leaves the pulley (length ``rho beta + |B_i - C_i|``, all of it
-stretching; WireX's ``doInverseKinematicsPulleyEx`` geometry); the external wrench ``w_e = [f; tau]`` (N, N m) acts on the
-platform at P, base frame, so that equilibrium reads ``W t = w_e`` with the
-torque rows of both sides divided by r. ``wrench=None`` everywhere means
-"gravity only", including the torque of a centre of mass away from P, which
-then depends on the orientation.
+stretching; WireX's ``doInverseKinematicsPulleyEx`` geometry); the external
+wrench ``w_e = [f; tau]`` (N, N m) acts on the platform at P, base frame, so
+that equilibrium reads ``W t = w_e`` with the torque rows of both sides
+divided by r. ``wrench=None`` everywhere means "gravity only", including the
+torque of a centre of mass away from P, which then depends on the orientation.
 """
 from __future__ import annotations
 
@@ -439,8 +439,9 @@ def solve_small(A, b, x):
 @njit(cache=True)
 def solve_small_work(A, b, x, M):
     """
-    :func:`solve_small` with a caller's (n, n) work matrix ``M`` (overwritten):
-    no allocation, for the solvers' per-message kernels. ``A`` is left unchanged.
+    Run :func:`solve_small` with a caller's (n, n) work matrix ``M`` (overwritten).
+
+    No allocation, for the solvers' per-message kernels. ``A`` is left unchanged.
     """
     n = b.size
     M[:, :] = A
@@ -474,7 +475,11 @@ def solve_small_work(A, b, x, M):
 
 
 def _swivel_frames(axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Unit vectors e1 (normal to each axis, from the base x or y axis) and e2 = w x e1, (m, 3)."""
+    """
+    Return unit vectors e1 and e2 = w x e1 for each swivel axis w, each (m, 3).
+
+    e1 is normal to the axis, from the base x or y axis.
+    """
     e1 = np.empty_like(axes)
     for i, w in enumerate(axes):
         ref = np.array([1.0, 0.0, 0.0]) if abs(w[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
@@ -623,8 +628,10 @@ class KinetostaticModel:
 
     def degenerate_cables(self, pose: np.ndarray) -> list[int]:
         """
-        Indices of the cables whose pulley geometry is degenerate at ``pose`` (B_i within
-        2 rho_i of the pulley centre, or on the swivel axis); empty without pulleys.
+        Return the indices of the cables whose pulley geometry is degenerate at ``pose``.
+
+        Degenerate: B_i within 2 rho_i of the pulley centre, or on the swivel
+        axis. Empty without pulleys.
         """
         if not self.has_pulleys:
             return []
@@ -632,8 +639,9 @@ class KinetostaticModel:
 
     def first_degenerate_cable(self, pose: np.ndarray) -> int:
         """
-        Index of the first cable with degenerate pulley geometry at ``pose``, -1 if none
-        (compiled; cheap enough for every message).
+        Return the index of the first cable with degenerate pulley geometry at ``pose``.
+
+        -1 if none (compiled; cheap enough for every message).
         """
         if not self.has_pulleys:
             return -1

@@ -246,6 +246,7 @@ def has_pulleys(robot: Robot) -> bool:
     """
     return robot.has_pulleys
 
+
 def _finite_difference_parameters(pset, robot, poses, tensions, positions, wrenches):
     """Differentiate e by theta with central differences of the compiled kernel, (N, m+6, P)."""
     theta = pset.vector(robot)
@@ -272,10 +273,13 @@ def model_terms(pset: ParameterSet, robot: Robot, poses, tensions, positions, wr
     Parameters
     ----------
     pset : ParameterSet
+        The parameters theta (the columns of the parameter Jacobian).
     robot : Robot
         The robot at the current parameter values (``pset.robot(theta)``).
     poses : array (N, 6)
+        Platform poses [x, y, z, phi, theta, psi] (m, rad).
     tensions : array (N, m), N
+        Cable tensions.
     positions : array (N, m)
         Encoder positions (units of ``length_per_unit``).
     wrenches : array (N, 6) or None

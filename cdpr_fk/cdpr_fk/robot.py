@@ -105,7 +105,7 @@ class Robot:
 
     @property
     def has_pulleys(self) -> bool:
-        """True if any cable runs over a swivel pulley (radius > 0)."""
+        """Tell whether any cable runs over a swivel pulley (radius > 0)."""
         return bool(np.any(self.pulley_radius > 0.0))
 
     @property
@@ -129,8 +129,10 @@ class Robot:
 
 def packaged_robot_path(name: str = 'craft_like_4c') -> Path:
     """
-    Path of a robot file shipped with the package (``craft_like_4c``, ``asymmetric_3c``,
-    ``craft_8c``, ``craft_like_4c_pulley``, ``mixed_pulley_4c``).
+    Return the path of a robot file shipped with the package.
+
+    Packaged robots: ``craft_like_4c``, ``asymmetric_3c``, ``craft_8c``,
+    ``craft_like_4c_pulley``, ``mixed_pulley_4c``.
     """
     path = _ROBOTS_DIR / f'{name}.yaml'
     if not path.is_file():
@@ -326,7 +328,7 @@ def _check_calibration(record: dict, fail) -> dict:
 
 def robot_to_dict(robot: Robot, calibration: dict | None = None) -> dict:
     """
-    The robot-file mapping (INTERFACE.md schema) of a Robot, full float precision.
+    Return the robot-file mapping (INTERFACE.md schema) of a Robot, full float precision.
 
     Cable properties equal on every cable go under ``cable_properties``, the
     others on each cable; ``characteristic_length`` is always written so that

@@ -41,8 +41,9 @@ class DegeneratePulley(InfeasiblePose):
 
 def check_pulley_geometry(model: KinetostaticModel, pose) -> None:
     """
-    Raise :class:`DegeneratePulley` naming the cable(s) if the pulley geometry at
-    ``pose`` (6,) is degenerate; nothing for straight cables.
+    Raise :class:`DegeneratePulley` if the pulley geometry at ``pose`` (6,) is degenerate.
+
+    The exception names the cable(s); nothing for straight cables.
     """
     bad = model.degenerate_cables(pose)
     if bad:

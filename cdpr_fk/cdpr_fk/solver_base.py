@@ -110,8 +110,9 @@ class FKResult:
         if self.degenerate_cable >= 0:
             self.acceptable = False
             self.message += (f'; degenerate pulley geometry at cable '
-                             f'{self.model.robot.cable_names[self.degenerate_cable]} (anchor point '
-                             'within 2 pulley radii of the pulley centre, or on the swivel axis)')
+                             f'{self.model.robot.cable_names[self.degenerate_cable]} '
+                             '(anchor point within 2 pulley radii of the pulley centre, '
+                             'or on the swivel axis)')
 
     @classmethod
     def from_output(cls, model: KinetostaticModel, out: np.ndarray, undeformed_lengths,
@@ -198,8 +199,10 @@ class FKResult:
     @property
     def status(self) -> str:
         """
-        One word for diagnostics: ok, invalid_input, non_finite, degenerate_pulley,
-        not_converged, slack or overstretched.
+        Return one word for diagnostics.
+
+        One of ok, invalid_input, non_finite, degenerate_pulley, not_converged,
+        slack or overstretched.
         """
         if self.message.startswith('invalid input'):
             return 'invalid_input'
@@ -259,8 +262,10 @@ def make_result(model: KinetostaticModel, pose, tensions, undeformed_lengths, wr
 
 def initial_tensions(model: KinetostaticModel, pose, wrench=None) -> np.ndarray:
     """
-    A tension guess at a pose: least-squares solution of W t = w_e, clipped to
-    the tension range (the equilibrium tensions when the pose is right).
+    Guess the tensions at a pose: least-squares solution of W t = w_e.
+
+    Clipped to the tension range (the equilibrium tensions when the pose is
+    right).
     """
     W = model.wrench_matrix(pose)
     w = model.gravity_wrench(pose) if wrench is None else np.asarray(wrench, float)
@@ -519,7 +524,7 @@ class Solver:
     def result_from_output(self, undeformed_lengths, wrench=None,
                            solve_time: float = 0.0) -> FKResult:
         """
-        The :class:`FKResult` of the last :meth:`solve_into` (its inputs passed again).
+        Return the :class:`FKResult` of the last :meth:`solve_into` (its inputs passed again).
 
         Off the per-message path: the nodes call it only for a failed solve or
         for diagnostics.

@@ -26,9 +26,10 @@ from .kinetostatics import (
 )
 # The shared base, re-exported: every public name stays importable from here.
 from .solver_base import (  # noqa: F401
-    DEFAULT_ACCEPT_LOSS, MAX_STRAIN, STATUS_NAMES, STATUS_OK, FKResult, FusedSolver, Solver,
-    _finite, _finite_taut_plausible, _positive_and_finite, finish_output, initial_tensions,
-    PackedArrays, invalid_input, make_result, message_input_ok, output_size, segment, segment2d)
+    _finite, _finite_taut_plausible, _positive_and_finite, DEFAULT_ACCEPT_LOSS, finish_output,
+    FKResult, FusedSolver, initial_tensions, invalid_input, make_result, MAX_STRAIN,
+    message_input_ok, output_size, PackedArrays, segment, segment2d, Solver, STATUS_NAMES,
+    STATUS_OK)
 from .ufknn import UFKNN
 
 
@@ -91,11 +92,11 @@ def _newton_core(y0, lengths_hat, wrench_n, use_com, params, max_iterations, los
                 for p in range(n):
                     acc += J[p, k] * r[p]
                 grad[k] = -acc
-                for l in range(n):
+                for col in range(n):
                     acc = 0.0
                     for p in range(n):
-                        acc += J[p, k] * J[p, l]
-                    JTJ[k, l] = acc
+                        acc += J[p, k] * J[p, col]
+                    JTJ[k, col] = acc
                 scaling[k] = max(JTJ[k, k], 1e-12)
             for _ in range(30):
                 A[:, :] = JTJ
@@ -287,7 +288,6 @@ class NewtonSolver(FusedSolver):
             self._ready = True
 
 
-
 class LeastSquaresSolver(Solver):
     """
     ``scipy.optimize.least_squares(method="lm")`` with the analytic Jacobian.
@@ -439,15 +439,16 @@ def warm_up(model: KinetostaticModel | None = None) -> float:
     The first call of a numba kernel in a process compiles it, several
     seconds for all of them, or loads the cached machine code (~0.5 s). Nodes
     call this before they subscribe, so no message waits for a compiler;
-    ``make kernels`` (run by ``make test``, ``demo`` and ``bench``) fills the cache. Returns seconds taken.
+    ``make kernels`` (run by ``make test``, ``demo`` and ``bench``) fills the
+    cache. Returns seconds taken.
     """
     from .robot import load_robot, packaged_robot_path
 
     started = time.perf_counter()
     if model is None:
         model = KinetostaticModel(load_robot(packaged_robot_path('craft_like_4c')))
-    pose = np.concatenate([model.exit_points[:, :2].mean(axis=0), [model.exit_points[:, 2].mean() - 1.5],
-                           np.zeros(3)])
+    pose = np.concatenate([model.exit_points[:, :2].mean(axis=0),
+                           [model.exit_points[:, 2].mean() - 1.5], np.zeros(3)])
     tensions = initial_tensions(model, pose)
     lengths = model.undeformed_lengths(pose, tensions)
     from .uncertainty import CovarianceEstimator    # fk_node's per-message covariance kernel

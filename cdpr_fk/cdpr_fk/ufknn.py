@@ -107,7 +107,8 @@ class UFKNN(FusedSolver):
             raise ValueError(f'unknown UFKNN optimizer {optimizer!r} (expected lm or sgd)')
         if int(hidden_nodes) < 1:
             raise ValueError(f'hidden_nodes must be >= 1, got {hidden_nodes}')
-        threshold = _DEFAULT_THRESHOLD[optimizer] if loss_threshold is None else float(loss_threshold)
+        threshold = (_DEFAULT_THRESHOLD[optimizer] if loss_threshold is None
+                     else float(loss_threshold))
         self._ready = False
         super().__init__(model, accept_loss=max(threshold, accept_loss))
         self.name = 'ufknn' if optimizer == 'lm' else 'ufknn_sgd'
@@ -157,7 +158,7 @@ class UFKNN(FusedSolver):
         return float(self._state[1])
 
     def _weights(self, which: int = 0):
-        """Views (W^T (n, h), B (h,), V (n, h)) of the current (0) or spare (1) weight set."""
+        """Return views (W^T (n, h), B (h,), V (n, h)) of the current (0) or spare (1) set."""
         n, h = self.model.num_unknowns, self.hidden_nodes
         row = self._sets[int(self._state[0]) if which == 0 else 1 - int(self._state[0])]
         return (row[:n * h].reshape(n, h), row[n * h:n * h + h], row[n * h + h:].reshape(n, h))
@@ -186,7 +187,7 @@ class UFKNN(FusedSolver):
         self._ready = True
 
     def _wrench_input(self, wrench) -> np.ndarray:
-        """The wrench part of the network input: the weight at zero orientation if None."""
+        """Return the wrench part of the network input: the weight at zero orientation if None."""
         return self._gravity_input if wrench is None else np.asarray(wrench, float)
 
     def _input(self, undeformed_lengths, wrench) -> np.ndarray:
@@ -221,7 +222,7 @@ class UFKNN(FusedSolver):
 
     # ----------------------------------------------------------- network
     def predict(self, undeformed_lengths, wrench=None) -> np.ndarray:
-        """The network's output y = [s, t] (6+m,) for an input, without training."""
+        """Return the network's output y = [s, t] (6+m,) for an input, without training."""
         y = np.empty(self.model.num_unknowns)
         _ufknn_predict(self._blob, np.ascontiguousarray(undeformed_lengths, dtype=float),
                        np.ascontiguousarray(self._wrench_input(wrench), dtype=float), y)
@@ -341,7 +342,7 @@ def _weight_set(blob, which, n, h):
 
 @njit(cache=True)
 def _ufknn_predict(blob, lengths_hat, wrench_in, y):
-    """The current network's output for one input, into ``y`` (n,)."""
+    """Compute the current network's output for one input, into ``y`` (n,)."""
     work = segment(blob, _WORK)
     h = int(segment(blob, _SETTINGS)[9])
     n = y.size
@@ -433,9 +434,9 @@ def _gram_lower(X, n, h, G):
     for k in range(0, n - 1, 2):
         a0 = X[k * h:(k + 1) * h]
         a1 = X[(k + 1) * h:(k + 2) * h]
-        for l in range(0, k + 1, 2):
-            b0 = X[l * h:(l + 1) * h]
-            b1 = X[(l + 1) * h:(l + 2) * h]
+        for col in range(0, k + 1, 2):
+            b0 = X[col * h:(col + 1) * h]
+            b1 = X[(col + 1) * h:(col + 2) * h]
             s00 = 0.0
             s01 = 0.0
             s10 = 0.0
@@ -445,22 +446,22 @@ def _gram_lower(X, n, h, G):
                 s01 += a0[j] * b1[j]
                 s10 += a1[j] * b0[j]
                 s11 += a1[j] * b1[j]
-            G[k * n + l] = s00
-            G[k * n + l + 1] = s01
-            G[(k + 1) * n + l] = s10
-            G[(k + 1) * n + l + 1] = s11
+            G[k * n + col] = s00
+            G[k * n + col + 1] = s01
+            G[(k + 1) * n + col] = s10
+            G[(k + 1) * n + col + 1] = s11
     if n % 2 == 1:                      # last row of an odd n
         k = n - 1
         a = X[k * h:(k + 1) * h]
-        for l in range(n):
-            b = X[l * h:(l + 1) * h]
+        for col in range(n):
+            b = X[col * h:(col + 1) * h]
             acc = 0.0
             for j in range(h):
                 acc += a[j] * b[j]
-            G[k * n + l] = acc
+            G[k * n + col] = acc
     for k in range(n):                  # mirror the lower triangle
-        for l in range(k):
-            G[l * n + k] = G[k * n + l]
+        for col in range(k):
+            G[col * n + k] = G[k * n + col]
 
 
 @njit(cache=True, fastmath=_FAST)
@@ -534,30 +535,30 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale
                 vd[j] = v[j] * dsig[j]
         _gram_lower(Vd, n, h, K)        # K = Vd Vd^T (n, n), flat, both triangles
         for k in range(n):
-            for l in range(k + 1):
-                val = S[k] * S[l] * xx1 * K[k * n + l]
-                if k == l:
+            for col in range(k + 1):
+                val = S[k] * S[col] * xx1 * K[k * n + col]
+                if k == col:
                     val += S[k] * S[k] * sig2
-                K[k * n + l] = val
-                K[l * n + k] = val
+                K[k * n + col] = val
+                K[col * n + k] = val
         # A = Jy K Jy^T, row by row, lower triangle mirrored
         trace = 0.0
         for k in range(n):
             jk = Jy[k]
-            for l in range(n):
-                JK_row[l] = 0.0
+            for col in range(n):
+                JK_row[col] = 0.0
             for p in range(n):          # row k of Jy K: contiguous rows of K
                 c = jk[p]
                 kp = K[p * n:(p + 1) * n]
-                for l in range(n):
-                    JK_row[l] += c * kp[l]
-            for l in range(k + 1):
+                for col in range(n):
+                    JK_row[col] += c * kp[col]
+            for col in range(k + 1):
                 acc = 0.0
-                jl = Jy[l]
+                jl = Jy[col]
                 for p in range(n):
                     acc += JK_row[p] * jl[p]
-                A[k, l] = acc
-                A[l, k] = acc
+                A[k, col] = acc
+                A[col, k] = acc
             trace += A[k, k]
         scale = trace / n
         accepted = False
@@ -639,7 +640,7 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale
 def _sgd_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale, y_ref, S,
               wrench_n, use_com, params, loss_threshold, max_iterations, alpha, work, out):
     """
-    The paper's gradient-descent update, eqs. (15)-(17), on the buffers W^T, B, V.
+    Run the paper's gradient-descent update, eqs. (15)-(17), on the buffers W^T, B, V.
 
     Arguments as :func:`_lm_core`. Returns (iterations, loss).
     """

@@ -289,7 +289,7 @@ class Uncertainty:
 
     @property
     def pose_std(self) -> np.ndarray:
-        """Standard deviations (6,): m for x, y, z; rad for rotations about X, Y, Z."""
+        """Return the standard deviations (6,): m for x, y, z; rad for rotations about X, Y, Z."""
         return np.sqrt(np.clip(np.diag(self.pose_covariance), 0.0, None))
 
 
@@ -471,6 +471,10 @@ def nees_scores(errors, covariances, rank_tolerance: float = 1e-9,
         [dx, dy, dz, rot X, rot Y, rot Z] (m, rad), e.g. :func:`pose_errors`.
     covariances : array (N, 6, 6)
         The published covariances in the same coordinates.
+    rank_tolerance : float
+        Relative eigenvalue threshold of the pseudo-inverse (see below).
+    confidence : float
+        Probability of the two-sided interval of the mean NEES (see below).
 
     The 6-DOF NEES of a sample is e^T C^+ e with the pseudo-inverse C^+
     (eigenvalues below ``rank_tolerance`` times the largest count as zero);

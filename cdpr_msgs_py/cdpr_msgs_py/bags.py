@@ -293,7 +293,7 @@ class Bag:
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
         """
-        Iterate the messages (of ``topics`` only, when given) in log-time order.
+        Iterate the messages in log-time order (of ``topics`` only, when given).
 
         Raises :class:`BagError` (naming the storage file) on corrupt data.
         """

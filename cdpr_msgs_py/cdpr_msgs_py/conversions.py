@@ -1,5 +1,5 @@
 """
-Numpy <-> ROS message conversions for cdpr_fk (the only place that does them).
+Convert between numpy arrays and ROS messages for cdpr_fk (the only place that does it).
 
 Conventions (INTERFACE.md, REP 103): SI units; a pose is the (6,) array
 ``[x, y, z, roll, pitch, yaw]`` with ``R = Rz(yaw) Ry(pitch) Rx(roll)``;
@@ -259,7 +259,11 @@ def joint_state_efforts_by_name(msg: JointState) -> dict[str, float]:
 def tensions_to_joint_state(cable_names: Sequence[str], tensions, elongated_lengths,
                             stamp: Time | None = None, frame_id: str | None = None,
                             out: JointState | None = None) -> JointState:
-    """Name = cable names, effort = tensions (N), position = elongated lengths (m)."""
+    """
+    Fill a JointState: name = cable names, effort = tensions (N).
+
+    position = elongated lengths (m).
+    """
     msg = out if out is not None else JointState()
     if out is None or len(msg.name) != len(cable_names):
         msg.name = list(cable_names)
@@ -284,7 +288,7 @@ def make_tension_template(cable_names: Sequence[str], frame_id: str = '') -> Joi
 # WrenchStamped <-> (6,)
 def wrench_stamped_to_array(msg: WrenchStamped, out: np.ndarray | None = None
                             ) -> tuple[np.ndarray | None, Rejection | None]:
-    """Convert a WrenchStamped to [fx, fy, fz, tx, ty, tz], rejecting NaN/inf (naming it)."""
+    """Convert a WrenchStamped to [fx, fy, fz, tx, ty, tz]; reject NaN/inf, naming the field."""
     f, t = msg.wrench.force, msg.wrench.torque
     vals = (f.x, f.y, f.z, t.x, t.y, t.z)
     w = out if out is not None else np.empty(6)
@@ -378,7 +382,11 @@ def covariance_to_message(covariance: np.ndarray, out) -> None:
 
 def pose_with_covariance_to_arrays(msg, pose_out: np.ndarray | None = None
                                    ) -> tuple[np.ndarray, np.ndarray]:
-    """PoseWithCovarianceStamped -> (pose [x, y, z, roll, pitch, yaw] (6,), covariance (6, 6))."""
+    """
+    Convert a PoseWithCovarianceStamped to (pose, covariance).
+
+    pose [x, y, z, roll, pitch, yaw] (6,), covariance (6, 6).
+    """
     p, o = msg.pose.pose.position, msg.pose.pose.orientation
     s = pose_out if pose_out is not None else np.empty(6)
     s[0], s[1], s[2] = p.x, p.y, p.z

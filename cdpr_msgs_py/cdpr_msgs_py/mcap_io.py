@@ -243,7 +243,7 @@ def _duration_dict(d) -> dict:
 
 
 def qos_profile_to_dict(qos) -> dict:
-    """Rclpy QoSProfile -> the mapping rosbag2 stores for one offered profile."""
+    """Convert an rclpy QoSProfile to the mapping rosbag2 stores for one offered profile."""
     def key(policy) -> str:
         return policy.name.lower()
     return {
@@ -378,7 +378,7 @@ def register_definition(typestore, type_name: str, encoding: str, text: str) -> 
 
 def canonical_cdr(data: bytes, type_name: str, typestore) -> bytes:
     """
-    The exact CDR serialization of the message that ``data`` encodes.
+    Return the exact CDR serialization of the message that ``data`` encodes.
 
     ``data``: CDR bytes (4-byte encapsulation header, then the message) that may
     carry uninitialized padding and trailing bytes, as rclpy 7.1.6's

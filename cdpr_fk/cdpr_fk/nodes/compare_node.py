@@ -42,7 +42,7 @@ EXIT_TOO_FEW_SAMPLES = 2
 
 def sample_count_problem(matched: int, expected: int, counts: dict) -> str | None:
     """
-    The warning for a report with no (or too few) matched samples; None if none is due.
+    Return the warning for a report with no (or too few) matched samples; None if none is due.
 
     ``counts`` are the messages received per stream (``Collector.counts``).
     """
@@ -259,10 +259,11 @@ def main(args=None) -> int:
         return 1
     node = rclpy.create_node(NODE_NAME)
     log = node.get_logger()
-    dyn = dict(dynamic_typing=True)
+    dyn = {'dynamic_typing': True}
     P = ParameterDescriptor
     node.declare_parameter('stamp_tolerance', DEFAULTS['stamp_tolerance'],
-                           P(description='Max stamp difference of a pair (s). Default 1.0e-4', **dyn))
+                           P(description='Max stamp difference of a pair (s). Default 1.0e-4',
+                             **dyn))
     node.declare_parameter('report_dir', DEFAULTS['report_dir'],
                            P(description='Where summary.json, samples.csv, figures go (path). '
                                          'Default reports/latest'))

@@ -38,7 +38,8 @@ EXECUTORS = ('lean', 'rclpy')
 #: Pending seed request of ~/reset: solve the next message by a cold start.
 SEED_COLD_START = 'cold_start'
 
-#: Returned by FkProcessor._solve for an accepted fast-path solve (results in the solver's buffers).
+#: Returned by FkProcessor._solve for an accepted fast-path solve (results in the
+#: solver's buffers).
 _FAST = object()
 
 # Solve outcomes that publish nothing (counted beside the input rejections).
@@ -334,7 +335,7 @@ class FkProcessor:
             self.solve_times.append(result.solve_time)
 
     def _fast_accepted(self):
-        """The FKResult of the last accepted fast-path solve (built once, on demand)."""
+        """Return the FKResult of the last accepted fast-path solve (built once, on demand)."""
         if self._fast_result is None:
             lengths, wrench, elapsed = self._fast_inputs
             self._fast_result = self._result_from_output(
@@ -344,7 +345,7 @@ class FkProcessor:
 
     @property
     def last_result(self):
-        """The last solve's FKResult (any outcome), None before the first message."""
+        """Return the last solve's FKResult (any outcome), None before the first message."""
         return self._fast_accepted() if self._last_is_fast else self._last_result
 
     @property
@@ -531,7 +532,8 @@ class FkProcessor:
             ('stamp went backwards', str(self.stamp_backwards)),
             ('cold starts', str(self.cold_starts)),
             ('stability (min Hessian eigenvalue)', f'{stability:.6g}'),
-            ('stable', str(bool(stability > 0)).lower() if math.isfinite(stability) else 'unknown'),
+            ('stable',
+             str(bool(stability > 0)).lower() if math.isfinite(stability) else 'unknown'),
             ('last error', self.last_error),
         ]
         values += self._seed_request_values()
@@ -563,7 +565,6 @@ class FkProcessor:
         st.level = level
         st.message = message
         return st
-
 
     # ------------------------------------------------------------- uncertainty
     # (issue 11) platform_pose_with_covariance: first-order covariance per accepted
@@ -666,6 +667,7 @@ class FkProcessor:
             values.append(('uncertainty error', f'{type(exc).__name__}: {exc}'))
         return values
 
+
 # ----------------------------------------------------------------------- node
 def _make_node_class():
     from rcl_interfaces.msg import ParameterDescriptor
@@ -720,10 +722,12 @@ def _make_node_class():
             try:
                 initial = [float(v) for v in initial]
             except (TypeError, ValueError):
-                raise ConfigError(f'parameter initial_pose: expected 6 numbers, got {initial!r}') from None
+                raise ConfigError(
+                    f'parameter initial_pose: expected 6 numbers, got {initial!r}') from None
             self.processor = FkProcessor(
                 robot, solver=p['solver'], solver_settings=settings, mu=float(p['ufknn.mu']),
-                initial_pose=initial, cold_start_after_failures=int(p['cold_start_after_failures']),
+                initial_pose=initial,
+                cold_start_after_failures=int(p['cold_start_after_failures']),
                 stale_wrench_timeout=float(p['stale_wrench_timeout']), log=self._log)
             self._declare_uncertainty_parameters()
             # compile or load the numba kernels now, not on the first message
@@ -748,9 +752,11 @@ def _make_node_class():
             self.pose_cov_pub = self.create_publisher(
                 PoseWithCovarianceStamped, topics.PLATFORM_POSE_WITH_COVARIANCE, qos.OUTPUT,
                 event_callbacks=pub_events)
-            self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)
-            self._wrench_sub = self.create_subscription(WrenchStamped, topics.GRAVITY_WRENCH, self._on_wrench,
-                                                        qos.WRENCH_INPUT, event_callbacks=sub_events)
+            self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
+                                                  qos.DIAGNOSTICS)
+            self._wrench_sub = self.create_subscription(WrenchStamped, topics.GRAVITY_WRENCH,
+                                                        self._on_wrench, qos.WRENCH_INPUT,
+                                                        event_callbacks=sub_events)
             self._joint_sub = self.create_subscription(JointState, topics.JOINT_STATES,
                                                        self._on_joint_state, in_qos,
                                                        event_callbacks=sub_events)
@@ -763,8 +769,9 @@ def _make_node_class():
             initial_txt = 'cold start' if self.processor.initial_pose is None else \
                 f'initial pose {self.processor.initial_pose.tolist()}'
             self.get_logger().info(
-                f"cdpr_fk ready: robot '{robot.name}' ({robot.num_cables} cables, {robot.source}), "
-                f"solver {p['solver']}, {initial_txt}, input {self.resolve_topic_name(topics.JOINT_STATES)}, "
+                f"cdpr_fk ready: robot '{robot.name}' ({robot.num_cables} cables, "
+                f"{robot.source}), solver {p['solver']}, {initial_txt}, "
+                f'input {self.resolve_topic_name(topics.JOINT_STATES)}, '
                 f'kernels ready in {warm_up_s:.2f} s')
 
         def _declare_uncertainty_parameters(self) -> None:

@@ -51,7 +51,7 @@ def _fail(message: str) -> int:
 
 
 def _publisher_qos(topic: bags.TopicInfo, rate: float):
-    """QoS of the publisher for one recorded topic (rosbag2's adaptation, deep queue)."""
+    """Return the publisher QoS for one recorded topic (rosbag2's adaptation, deep queue)."""
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     try:
         profiles = bags.qos_profiles(topic)

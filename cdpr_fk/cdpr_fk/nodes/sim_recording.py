@@ -105,7 +105,11 @@ DEFAULT_TOLERANCES = {'exit_point': 5e-3, 'anchor_point': 2e-3, 'length_offset':
 
 
 def perturbed_robot(nominal, tolerances: dict, seed: int):
-    """Return the nominal robot with every parameter kind moved by Gaussian errors (1 sigma = tol)."""
+    """
+    Return the nominal robot with every parameter kind moved by Gaussian errors.
+
+    1 sigma = tol (``tolerances``, per parameter kind).
+    """
     from cdpr_fk.parameters import ALL_KINDS, parameter_names, ParameterSet
     pset = ParameterSet(nominal, parameter_names(nominal, ALL_KINDS))
     rng = np.random.default_rng(seed)
