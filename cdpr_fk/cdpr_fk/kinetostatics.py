@@ -428,7 +428,7 @@ def solve_small(A, b, x):
     """
     Solve A x = b (small dense system) into ``x`` by Gaussian elimination.
 
-    Partial pivoting. Returns False if A is singular or not finite.
+    With partial pivoting. Returns False if A is singular or not finite.
 
     Hand-written rather than np.linalg.solve: for 10x10 systems the LAPACK
     call costs more than the arithmetic, and it makes compilation much slower.
@@ -652,7 +652,7 @@ class KinetostaticModel:
         return self.cable_geometry(pose)[3]
 
     def undeformed_lengths(self, pose: np.ndarray, tensions: np.ndarray) -> np.ndarray:
-        """Return the mapping xi(s, t) of section 4.2: undeformed lengths l_a (eq. 3), (m,)."""
+        """Return xi(s, t) of section 4.2: the undeformed lengths l_a (eq. 3), shape (m,)."""
         strain = np.asarray(tensions, float) / self.axial_stiffness
         return self.elongated_lengths(pose) / (1.0 + strain)
 
