@@ -44,6 +44,7 @@ class InstallAndCompileKernels(install):
             print('cdpr_fk: note: the kernels were not compiled now; run cdpr_fk_warmup after '
                   'the build, or the first fk_node start compiles them (~20 s)', flush=True)
 
+
 setup(
     name=package_name,
     version='0.1.0',
@@ -62,7 +63,8 @@ setup(
     zip_safe=False,
     maintainer='cdpr_fk maintainers',
     maintainer_email='cdpr_fk@example.com',
-    description='Online forward kinematics for suspended cable-driven parallel robots (ROS 2 nodes).',
+    description='Online forward kinematics for suspended cable-driven parallel robots '
+                '(ROS 2 nodes).',
     license='Apache-2.0',
     tests_require=['pytest'],
     entry_points={

@@ -84,7 +84,7 @@ class Measurements:
 
     @property
     def six_dof(self) -> bool:
-        """True when the tracker gives orientations."""
+        """Tell whether the tracker gives orientations."""
         return bool(np.isfinite(self.tracker_poses[:, 3:]).all())
 
     def subset(self, index) -> 'Measurements':
@@ -189,7 +189,8 @@ def average_holds(meas: Measurements, tolerance: np.ndarray, min_samples: int = 
 
 def count_distinct_poses(positions: np.ndarray, radius: float = 0.01,
                          stop_at: int | None = None) -> int:
-    """Greedy count of tracker positions (N, 3) at least ``radius`` m from each other.
+    """
+    Greedy count of tracker positions (N, 3) at least ``radius`` m from each other.
 
     Stops counting at ``stop_at`` (enough to know there are that many).
     """
@@ -266,7 +267,8 @@ class _Problem:
         return r, rp, A, Bm
 
     def refine_states(self, theta, X, cost, steps=3):
-        """Gauss-Newton steps on the per-sample states only (theta fixed): back onto the statics.
+        """
+        Gauss-Newton steps on the per-sample states only (theta fixed): back onto the statics.
 
         The nearly hard wrench rows make the joint steps follow a curved valley; re-solving
         each sample's small block after a joint step keeps the iterations few.
@@ -371,6 +373,7 @@ def calibrate(nominal: Robot, meas: Measurements, names: Sequence[str] | None = 
     names : list of str or None
         Parameters to identify (default :func:`default_parameter_names`).
     noise : NoiseModel or None
+        Standard deviations of the measurements (default :class:`NoiseModel`).
     prior_overrides : dict or None
         Kind -> prior std (see :func:`cdpr_fk.parameters.ParameterSet.prior_std`).
     max_iterations : int

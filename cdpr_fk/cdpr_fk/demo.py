@@ -1,4 +1,5 @@
-"""``python -m cdpr_fk.demo`` (``make demo``): replay -> fk_node -> compare_node.
+"""
+``python -m cdpr_fk.demo`` (``make demo``): replay -> fk_node -> compare_node.
 
 In a fresh ROS domain (reserved through domain_coordinator, localhost only)
 it starts fk_node and compare_node in /cdpr, replays the bundled SIMULATED
@@ -10,12 +11,12 @@ from __future__ import annotations
 
 import argparse
 import os
+from pathlib import Path
 import signal
 import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_BAG = REPO_ROOT / 'recordings' / 'craft_like_4c_hardware_like.mcap'
@@ -50,11 +51,14 @@ def _pump(stream, prefix: str, sink, echo: bool) -> None:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog='python -m cdpr_fk.demo', description=__doc__.split('\n')[0])
+    # the summary line (ament_pep257 puts it on the docstring's second line)
+    ap = argparse.ArgumentParser(prog='python -m cdpr_fk.demo',
+                                 description=__doc__.strip().split('\n')[0])
     ap.add_argument('--bag', default=str(DEFAULT_BAG),
                     help='bag to replay (directory, .mcap or .db3)')
     ap.add_argument('--report-dir', default=str(DEFAULT_REPORT_DIR))
-    ap.add_argument('--robot', default=None, help='robot YAML (default: the packaged craft_like_4c)')
+    ap.add_argument('--robot', default=None,
+                    help='robot YAML (default: the packaged craft_like_4c)')
     ap.add_argument('--rate', type=float, default=1.0, help='replay rate (default 1.0)')
     args = ap.parse_args(argv)
 
@@ -86,7 +90,8 @@ def main(argv=None) -> int:
     with domain_coordinator.domain_id() as domain:
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
                    ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-                   FASTDDS_BUILTIN_TRANSPORTS=os.environ.get('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4'),
+                   FASTDDS_BUILTIN_TRANSPORTS=os.environ.get('FASTDDS_BUILTIN_TRANSPORTS',
+                                                             'UDPv4'),
                    PYTHONUNBUFFERED='1')
         # One BLAS thread per node: OpenBLAS's default pool oversubscribes small machines
         # (fk_node's cold start went from ~0.5 s to 10-15 s on 2 cores).
@@ -94,8 +99,8 @@ def main(argv=None) -> int:
         env.setdefault('OMP_NUM_THREADS', '1')
         print(f'demo: ROS_DOMAIN_ID={domain}', flush=True)
         procs: dict[str, subprocess.Popen] = {}
-        logs = {name: open(log_dir / f'{name}.log', 'w') for name in ('fk_node', 'compare_node',
-                                                                     'replay_node')}
+        logs = {name: open(log_dir / f'{name}.log', 'w')
+                for name in ('fk_node', 'compare_node', 'replay_node')}
         threads = []
         try:
             procs['fk_node'] = subprocess.Popen(

@@ -1,4 +1,5 @@
-"""The Unsupervised Forward Kinematics Neural Network (UFKNN) of Mishra & Caro 2022.
+"""
+The Unsupervised Forward Kinematics Neural Network (UFKNN) of Mishra & Caro 2022.
 
 A one-hidden-layer sigmoid network (eq. 18)
 
@@ -34,24 +35,35 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
+import numpy as np
 
-from .kinetostatics import KinetostaticModel, evaluate_kernel, solve_small_work
+from .kinetostatics import evaluate_kernel, KinetostaticModel, solve_small_work
 from .solver_base import (
-    DEFAULT_ACCEPT_LOSS, MAX_STRAIN, FKResult, FusedSolver, PackedArrays, finish_output,
-    initial_tensions, message_input_ok, output_size, segment, segment2d)
+    DEFAULT_ACCEPT_LOSS,
+    finish_output,
+    FKResult,
+    FusedSolver,
+    initial_tensions,
+    MAX_STRAIN,
+    message_input_ok,
+    output_size,
+    PackedArrays,
+    segment,
+    segment2d,
+)
 
 #: Table 1 of the paper.
-PAPER_SETTINGS = {"hidden_nodes": 160, "optimizer": "sgd", "learning_rate": 1e-4,
-                  "mu": 50.0, "loss_threshold": 0.0015}
+PAPER_SETTINGS = {'hidden_nodes': 160, 'optimizer': 'sgd', 'learning_rate': 1e-4,
+                  'mu': 50.0, 'loss_threshold': 0.0015}
 
-_DEFAULT_THRESHOLD = {"lm": 1e-12, "sgd": PAPER_SETTINGS["loss_threshold"]}
-_DEFAULT_MAX_ITERATIONS = {"lm": 50, "sgd": 20000}
+_DEFAULT_THRESHOLD = {'lm': 1e-12, 'sgd': PAPER_SETTINGS['loss_threshold']}
+_DEFAULT_MAX_ITERATIONS = {'lm': 50, 'sgd': 20000}
 
 
 class UFKNN(FusedSolver):
-    """Warm-started UFKNN solver (Algorithm 1) with ``sgd`` or ``lm`` updates.
+    """
+    Warm-started UFKNN solver (Algorithm 1) with ``sgd`` or ``lm`` updates.
 
     Parameters
     ----------
@@ -79,25 +91,27 @@ class UFKNN(FusedSolver):
     The settings are read at construction. All state (two weight sets, the
     normalization, the damping) lives in one packed array that the compiled
     per-message entry :func:`_ufknn_message` reads and updates.
+
     """
 
-    name = "ufknn"
+    name = 'ufknn'
 
-    def __init__(self, model: KinetostaticModel, hidden_nodes: int = 160, optimizer: str = "lm",
+    def __init__(self, model: KinetostaticModel, hidden_nodes: int = 160, optimizer: str = 'lm',
                  learning_rate: float = 1e-4, mu: float | None = None,
                  loss_threshold: float | None = None, max_iterations: int | None = None,
                  step_tolerance: float = 1e-13, seed: int = 0,
                  accept_loss: float = DEFAULT_ACCEPT_LOSS):
         if mu is not None and float(mu) != model.mu:
             model = KinetostaticModel(model.robot, mu=float(mu))
-        if optimizer not in ("lm", "sgd"):
-            raise ValueError(f"unknown UFKNN optimizer {optimizer!r} (expected lm or sgd)")
+        if optimizer not in ('lm', 'sgd'):
+            raise ValueError(f'unknown UFKNN optimizer {optimizer!r} (expected lm or sgd)')
         if int(hidden_nodes) < 1:
-            raise ValueError(f"hidden_nodes must be >= 1, got {hidden_nodes}")
-        threshold = _DEFAULT_THRESHOLD[optimizer] if loss_threshold is None else float(loss_threshold)
+            raise ValueError(f'hidden_nodes must be >= 1, got {hidden_nodes}')
+        threshold = (_DEFAULT_THRESHOLD[optimizer] if loss_threshold is None
+                     else float(loss_threshold))
         self._ready = False
         super().__init__(model, accept_loss=max(threshold, accept_loss))
-        self.name = "ufknn" if optimizer == "lm" else "ufknn_sgd"
+        self.name = 'ufknn' if optimizer == 'lm' else 'ufknn_sgd'
         self.hidden_nodes = h = int(hidden_nodes)
         self.optimizer = optimizer
         self.learning_rate = float(learning_rate)
@@ -125,7 +139,7 @@ class UFKNN(FusedSolver):
          set0, set1, _, out) = packed.views
         self._sets = (set0, set1)
         wrench_n, use_com = model.wrench_input(None)
-        settings[:] = (0.0 if optimizer == "lm" else 1.0, threshold, self.max_iterations,
+        settings[:] = (0.0 if optimizer == 'lm' else 1.0, threshold, self.max_iterations,
                        self.step_tolerance, self.learning_rate, self.accept_loss, MAX_STRAIN,
                        model.r, float(use_com), h)
         consts[:] = np.concatenate([self._gravity_input, wrench_n,
@@ -144,7 +158,7 @@ class UFKNN(FusedSolver):
         return float(self._state[1])
 
     def _weights(self, which: int = 0):
-        """Views (W^T (n, h), B (h,), V (n, h)) of the current (0) or spare (1) weight set."""
+        """Return views (W^T (n, h), B (h,), V (n, h)) of the current (0) or spare (1) set."""
         n, h = self.model.num_unknowns, self.hidden_nodes
         row = self._sets[int(self._state[0]) if which == 0 else 1 - int(self._state[0])]
         return (row[:n * h].reshape(n, h), row[n * h:n * h + h], row[n * h + h:].reshape(n, h))
@@ -173,15 +187,18 @@ class UFKNN(FusedSolver):
         self._ready = True
 
     def _wrench_input(self, wrench) -> np.ndarray:
-        """The wrench part of the network input: the weight at zero orientation if None."""
+        """Return the wrench part of the network input: the weight at zero orientation if None."""
         return self._gravity_input if wrench is None else np.asarray(wrench, float)
 
     def _input(self, undeformed_lengths, wrench) -> np.ndarray:
         return np.concatenate([np.asarray(undeformed_lengths, float), self._wrench_input(wrench)])
 
     def initialize(self, pose, tensions, undeformed_lengths, wrench=None) -> FKResult:
-        """Random weights, output centred on the given first pose, then train on
-        the first message (the paper's "pre-iterations")."""
+        """
+        Draw random weights, output centred on the given first pose, then train.
+
+        Training on the first message is the paper's "pre-iterations".
+        """
         pose = np.asarray(pose, dtype=float)
         if tensions is None:
             tensions = initial_tensions(self.model, pose, wrench)
@@ -205,7 +222,7 @@ class UFKNN(FusedSolver):
 
     # ----------------------------------------------------------- network
     def predict(self, undeformed_lengths, wrench=None) -> np.ndarray:
-        """The network's output y = [s, t] (6+m,) for an input, without training."""
+        """Return the network's output y = [s, t] (6+m,) for an input, without training."""
         y = np.empty(self.model.num_unknowns)
         _ufknn_predict(self._blob, np.ascontiguousarray(undeformed_lengths, dtype=float),
                        np.ascontiguousarray(self._wrench_input(wrench), dtype=float), y)
@@ -215,7 +232,7 @@ class UFKNN(FusedSolver):
 # Reassociation lets the compiler vectorize the reductions over hidden nodes
 # (without it each sum is latency-bound); no "finite-math" flags, because the
 # loops must still see NaN and inf.
-_FAST = {"reassoc", "contract"}
+_FAST = {'reassoc', 'contract'}
 
 
 @njit(cache=True, fastmath=_FAST)
@@ -292,8 +309,11 @@ def _hidden(WT, B, xn, z):
 
 @njit(cache=True)
 def _normalized_input(lengths_hat, wrench_in, x_ref, x_scale, xn):
-    """x_n = (x - x_ref) / x_scale for x = [lengths_hat, wrench_in] into ``xn``.
-    Returns 1 + |x_n|^2."""
+    """
+    x_n = (x - x_ref) / x_scale for x = [lengths_hat, wrench_in] into ``xn``.
+
+    Returns 1 + |x_n|^2.
+    """
     m = lengths_hat.size
     xx1 = 1.0
     for i in range(m + 6):
@@ -322,7 +342,7 @@ def _weight_set(blob, which, n, h):
 
 @njit(cache=True)
 def _ufknn_predict(blob, lengths_hat, wrench_in, y):
-    """The current network's output for one input, into ``y`` (n,)."""
+    """Compute the current network's output for one input, into ``y`` (n,)."""
     work = segment(blob, _WORK)
     h = int(segment(blob, _SETTINGS)[9])
     n = y.size
@@ -414,9 +434,9 @@ def _gram_lower(X, n, h, G):
     for k in range(0, n - 1, 2):
         a0 = X[k * h:(k + 1) * h]
         a1 = X[(k + 1) * h:(k + 2) * h]
-        for l in range(0, k + 1, 2):
-            b0 = X[l * h:(l + 1) * h]
-            b1 = X[(l + 1) * h:(l + 2) * h]
+        for col in range(0, k + 1, 2):
+            b0 = X[col * h:(col + 1) * h]
+            b1 = X[(col + 1) * h:(col + 2) * h]
             s00 = 0.0
             s01 = 0.0
             s10 = 0.0
@@ -426,29 +446,30 @@ def _gram_lower(X, n, h, G):
                 s01 += a0[j] * b1[j]
                 s10 += a1[j] * b0[j]
                 s11 += a1[j] * b1[j]
-            G[k * n + l] = s00
-            G[k * n + l + 1] = s01
-            G[(k + 1) * n + l] = s10
-            G[(k + 1) * n + l + 1] = s11
+            G[k * n + col] = s00
+            G[k * n + col + 1] = s01
+            G[(k + 1) * n + col] = s10
+            G[(k + 1) * n + col + 1] = s11
     if n % 2 == 1:                      # last row of an odd n
         k = n - 1
         a = X[k * h:(k + 1) * h]
-        for l in range(n):
-            b = X[l * h:(l + 1) * h]
+        for col in range(n):
+            b = X[col * h:(col + 1) * h]
             acc = 0.0
             for j in range(h):
                 acc += a[j] * b[j]
-            G[k * n + l] = acc
+            G[k * n + col] = acc
     for k in range(n):                  # mirror the lower triangle
-        for l in range(k):
-            G[l * n + k] = G[k * n + l]
+        for col in range(k):
+            G[col * n + k] = G[k * n + col]
 
 
 @njit(cache=True, fastmath=_FAST)
 def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale, y_ref, S,
              wrench_n, use_com, params, loss_threshold, max_iterations, step_tolerance, lam, work,
              out):
-    """Gauss-Newton / LM in weight space (module docstring), for one message.
+    """
+    Gauss-Newton / LM in weight space (module docstring), for one message.
 
     Reads the current weights W_in^T, B_in, V_in (left unchanged) and writes
     the trained ones into W^T, B, V (flat; W is stored transposed, (n, h), so
@@ -514,30 +535,30 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale
                 vd[j] = v[j] * dsig[j]
         _gram_lower(Vd, n, h, K)        # K = Vd Vd^T (n, n), flat, both triangles
         for k in range(n):
-            for l in range(k + 1):
-                val = S[k] * S[l] * xx1 * K[k * n + l]
-                if k == l:
+            for col in range(k + 1):
+                val = S[k] * S[col] * xx1 * K[k * n + col]
+                if k == col:
                     val += S[k] * S[k] * sig2
-                K[k * n + l] = val
-                K[l * n + k] = val
+                K[k * n + col] = val
+                K[col * n + k] = val
         # A = Jy K Jy^T, row by row, lower triangle mirrored
         trace = 0.0
         for k in range(n):
             jk = Jy[k]
-            for l in range(n):
-                JK_row[l] = 0.0
+            for col in range(n):
+                JK_row[col] = 0.0
             for p in range(n):          # row k of Jy K: contiguous rows of K
                 c = jk[p]
                 kp = K[p * n:(p + 1) * n]
-                for l in range(n):
-                    JK_row[l] += c * kp[l]
-            for l in range(k + 1):
+                for col in range(n):
+                    JK_row[col] += c * kp[col]
+            for col in range(k + 1):
                 acc = 0.0
-                jl = Jy[l]
+                jl = Jy[col]
                 for p in range(n):
                     acc += JK_row[p] * jl[p]
-                A[k, l] = acc
-                A[l, k] = acc
+                A[k, col] = acc
+                A[col, k] = acc
             trace += A[k, k]
         scale = trace / n
         accepted = False
@@ -618,7 +639,8 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale
 @njit(cache=True, fastmath=_FAST)
 def _sgd_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale, y_ref, S,
               wrench_n, use_com, params, loss_threshold, max_iterations, alpha, work, out):
-    """The paper's gradient-descent update, eqs. (15)-(17), on the buffers W^T, B, V.
+    """
+    Run the paper's gradient-descent update, eqs. (15)-(17), on the buffers W^T, B, V.
 
     Arguments as :func:`_lm_core`. Returns (iterations, loss).
     """

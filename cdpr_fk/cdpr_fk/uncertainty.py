@@ -38,13 +38,13 @@ supplied; nonlinearity matters only for noise far above the mm range.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
-import numpy as np
 from numba import njit
+import numpy as np
 
-from .kinetostatics import KinetostaticModel, evaluate_kernel
+from .kinetostatics import evaluate_kernel, KinetostaticModel
 
 #: Names of the 6 pose-covariance coordinates, in order.
 POSE_COVARIANCE_AXES = ('x', 'y', 'z', 'rot_x', 'rot_y', 'rot_z')
@@ -289,7 +289,7 @@ class Uncertainty:
 
     @property
     def pose_std(self) -> np.ndarray:
-        """Standard deviations (6,): m for x, y, z; rad for rotations about X, Y, Z."""
+        """Return the standard deviations (6,): m for x, y, z; rad for rotations about X, Y, Z."""
         return np.sqrt(np.clip(np.diag(self.pose_covariance), 0.0, None))
 
 
@@ -471,6 +471,10 @@ def nees_scores(errors, covariances, rank_tolerance: float = 1e-9,
         [dx, dy, dz, rot X, rot Y, rot Z] (m, rad), e.g. :func:`pose_errors`.
     covariances : array (N, 6, 6)
         The published covariances in the same coordinates.
+    rank_tolerance : float
+        Relative eigenvalue threshold of the pseudo-inverse (see below).
+    confidence : float
+        Probability of the two-sided interval of the mean NEES (see below).
 
     The 6-DOF NEES of a sample is e^T C^+ e with the pseudo-inverse C^+
     (eigenvalues below ``rank_tolerance`` times the largest count as zero);
@@ -487,6 +491,7 @@ def nees_scores(errors, covariances, rank_tolerance: float = 1e-9,
     chi-square(sum k_i) / N; the two-sided ``confidence`` interval of that
     mean is reported and ``consistent`` says whether the mean lies in it.
     Samples with a non-finite error or covariance are skipped (counted).
+
     """
     from scipy.stats import chi2
 

@@ -32,12 +32,12 @@ Usage::
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 import heapq
 import os
+from pathlib import Path
 import re
 import sys
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Iterable, Iterator, NamedTuple
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
@@ -293,7 +293,7 @@ class Bag:
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
         """
-        Iterate the messages (of ``topics`` only, when given) in log-time order.
+        Iterate the messages in log-time order (of ``topics`` only, when given).
 
         Raises :class:`BagError` (naming the storage file) on corrupt data.
         """

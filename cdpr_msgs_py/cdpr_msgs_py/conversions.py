@@ -1,4 +1,5 @@
-"""numpy <-> ROS message conversions for cdpr_fk (the only place that does them).
+"""
+Convert between numpy arrays and ROS messages for cdpr_fk (the only place that does it).
 
 Conventions (INTERFACE.md, REP 103): SI units; a pose is the (6,) array
 ``[x, y, z, roll, pitch, yaw]`` with ``R = Rz(yaw) Ry(pitch) Rx(roll)``;
@@ -16,9 +17,9 @@ import array
 import math
 from typing import Iterable, NamedTuple, Sequence
 
-import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, WrenchStamped
+import numpy as np
 from sensor_msgs.msg import JointState
 
 # ---------------------------------------------------------------------------
@@ -131,7 +132,8 @@ def quaternion_to_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
 # ---------------------------------------------------------------------------
 # JointState (input) -> arrays matched by name
 class JointNameMatcher:
-    """Match the entries of JointState messages to a fixed list of names.
+    """
+    Match the entries of JointState messages to a fixed list of names.
 
     The name -> index map is built once; the index array of the last seen
     ``msg.name`` list is cached, so a stream with a constant name order costs
@@ -139,8 +141,12 @@ class JointNameMatcher:
     """
 
     def __init__(self, names: Sequence[str], labels: Sequence[str] | None = None):
-        """``names``: joint names to look for (in output order); ``labels``:
-        what to call entry i in rejection messages (default: the names)."""
+        """
+        Map message entries to ``names``.
+
+        ``names``: joint names to look for (in output order); ``labels``:
+        what to call entry i in rejection messages (default: the names).
+        """
         self.names = tuple(names)
         if len(set(self.names)) != len(self.names):
             raise ValueError(f'duplicate names in {self.names}')
@@ -164,14 +170,16 @@ class JointNameMatcher:
                 idx[i] = j
         missing = [self.labels[i] + f" (joint '{self.names[i]}')" for i in np.flatnonzero(idx < 0)]
         if missing:
-            return None, Rejection(MISSING_CABLE, 'no entry in name[] for cable ' + ', '.join(missing))
+            return None, Rejection(MISSING_CABLE,
+                                   'no entry in name[] for cable ' + ', '.join(missing))
         self._cache_names = list(msg_names)
         self._cache_index = idx
         return idx, None
 
     def match(self, msg: JointState, field: str = 'position'
               ) -> tuple[np.ndarray | None, Rejection | None]:
-        """Values of ``field`` ('position', 'velocity' or 'effort') in ``names`` order.
+        """
+        Values of ``field`` ('position', 'velocity' or 'effort') in ``names`` order.
 
         Rejects: empty message, a non-empty array whose length differs from
         ``name``, a missing or duplicated name, a NaN/inf matched value.
@@ -207,7 +215,8 @@ class JointNameMatcher:
 
 def joint_state_to_positions(msg: JointState, matcher: JointNameMatcher
                              ) -> tuple[np.ndarray | None, Rejection | None]:
-    """Encoder positions (m,) in cable order, or a rejection (see JointNameMatcher.match).
+    """
+    Return encoder positions (m,) in cable order, or a rejection (JointNameMatcher.match).
 
     Converting positions to undeformed lengths (length_offset +
     length_per_unit * position) and rejecting non-positive lengths is the
@@ -228,7 +237,7 @@ def check_undeformed_lengths(lengths: np.ndarray, labels: Sequence[str]) -> Reje
 
 def positions_to_joint_state(names: Sequence[str], positions, stamp: Time | None = None,
                              out: JointState | None = None) -> JointState:
-    """Encoder positions -> JointState (name, position), as a driver publishes it."""
+    """Convert encoder positions to a JointState (name, position), as a driver publishes it."""
     msg = out if out is not None else JointState()
     if out is None or list(msg.name) != list(names):
         msg.name = list(names)
@@ -250,7 +259,11 @@ def joint_state_efforts_by_name(msg: JointState) -> dict[str, float]:
 def tensions_to_joint_state(cable_names: Sequence[str], tensions, elongated_lengths,
                             stamp: Time | None = None, frame_id: str | None = None,
                             out: JointState | None = None) -> JointState:
-    """name = cable names, effort = tensions (N), position = elongated lengths (m)."""
+    """
+    Fill a JointState: name = cable names, effort = tensions (N).
+
+    position = elongated lengths (m).
+    """
     msg = out if out is not None else JointState()
     if out is None or len(msg.name) != len(cable_names):
         msg.name = list(cable_names)
@@ -275,7 +288,7 @@ def make_tension_template(cable_names: Sequence[str], frame_id: str = '') -> Joi
 # WrenchStamped <-> (6,)
 def wrench_stamped_to_array(msg: WrenchStamped, out: np.ndarray | None = None
                             ) -> tuple[np.ndarray | None, Rejection | None]:
-    """WrenchStamped -> [fx, fy, fz, tx, ty, tz], rejecting NaN/inf (naming the field)."""
+    """Convert a WrenchStamped to [fx, fy, fz, tx, ty, tz]; reject NaN/inf, naming the field."""
     f, t = msg.wrench.force, msg.wrench.torque
     vals = (f.x, f.y, f.z, t.x, t.y, t.z)
     w = out if out is not None else np.empty(6)
@@ -317,7 +330,11 @@ def pose_to_pose_stamped(pose, stamp: Time | None = None, frame_id: str | None =
 
 
 def pose_stamped_to_array(msg: PoseStamped, out: np.ndarray | None = None) -> np.ndarray:
-    """PoseStamped -> [x, y, z, roll, pitch, yaw] (NaN entries if the quaternion is zero/non-finite)."""
+    """
+    Convert a PoseStamped to [x, y, z, roll, pitch, yaw].
+
+    NaN entries if the quaternion is zero or not finite.
+    """
     p, o = msg.pose.position, msg.pose.orientation
     s = out if out is not None else np.empty(6)
     s[0], s[1], s[2] = p.x, p.y, p.z
@@ -326,7 +343,7 @@ def pose_stamped_to_array(msg: PoseStamped, out: np.ndarray | None = None) -> np
 
 
 def pose_is_finite(pose: Iterable[float]) -> bool:
-    """True if every entry of the pose is finite."""
+    """Tell whether every entry of the pose is finite."""
     return bool(np.isfinite(np.asarray(pose, dtype=np.float64)).all())
 
 
@@ -365,7 +382,11 @@ def covariance_to_message(covariance: np.ndarray, out) -> None:
 
 def pose_with_covariance_to_arrays(msg, pose_out: np.ndarray | None = None
                                    ) -> tuple[np.ndarray, np.ndarray]:
-    """PoseWithCovarianceStamped -> (pose [x, y, z, roll, pitch, yaw] (6,), covariance (6, 6))."""
+    """
+    Convert a PoseWithCovarianceStamped to (pose, covariance).
+
+    pose [x, y, z, roll, pitch, yaw] (6,), covariance (6, 6).
+    """
     p, o = msg.pose.pose.position, msg.pose.pose.orientation
     s = pose_out if pose_out is not None else np.empty(6)
     s[0], s[1], s[2] = p.x, p.y, p.z

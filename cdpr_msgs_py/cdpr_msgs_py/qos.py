@@ -1,4 +1,5 @@
-"""QoS profiles shared by the cdpr_fk nodes.
+"""
+QoS profiles shared by the cdpr_fk nodes.
 
 All data topics are RELIABLE / KEEP_LAST with a deep queue so that a 1 kHz
 replay (``replay_node rate:=0`` or recorded speed) loses nothing between a
@@ -12,6 +13,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile,
 
 #: Queue depth of the data topics: 1 s of a 1 kHz stream.
 SENSOR_DEPTH = 1000
+
 
 def _volatile_keep_last(reliability: ReliabilityPolicy, depth: int = SENSOR_DEPTH) -> QoSProfile:
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=reliability,

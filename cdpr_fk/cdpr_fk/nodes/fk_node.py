@@ -1,4 +1,5 @@
-"""fk_node (node name ``cdpr_fk``): online forward kinematics of a suspended CDPR.
+"""
+fk_node (node name ``cdpr_fk``): online forward kinematics of a suspended CDPR.
 
 Subscribes ``joint_states`` (winch encoders, matched to cables by name) and
 ``gravity_wrench``; publishes ``platform_pose``, ``cable_tensions``,
@@ -12,23 +13,22 @@ directly by the tests.
 """
 from __future__ import annotations
 
+from collections import Counter
 import gc
 import inspect
 import math
+from pathlib import Path
 import sys
 import time
-from collections import Counter
-from pathlib import Path
 from typing import Callable
-
-import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseStamped, WrenchStamped
-from geometry_msgs.msg import PoseWithCovarianceStamped
-from sensor_msgs.msg import JointState
 
 from cdpr_msgs_py import conversions as cv
 from cdpr_msgs_py import qos, topics
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from geometry_msgs.msg import PoseWithCovarianceStamped
+import numpy as np
+from sensor_msgs.msg import JointState
 
 NODE_NAME = 'cdpr_fk'
 SOLVERS = ('ufknn', 'newton', 'lsq')
@@ -38,7 +38,8 @@ EXECUTORS = ('lean', 'rclpy')
 #: Pending seed request of ~/reset: solve the next message by a cold start.
 SEED_COLD_START = 'cold_start'
 
-#: Returned by FkProcessor._solve for an accepted fast-path solve (results in the solver's buffers).
+#: Returned by FkProcessor._solve for an accepted fast-path solve (results in the
+#: solver's buffers).
 _FAST = object()
 
 # Solve outcomes that publish nothing (counted beside the input rejections).
@@ -48,25 +49,28 @@ FAIL_SOLVER_ERROR = 'solver_error'
 #: parameter name -> (default, description). ``robot_description`` default is
 #: filled in at start-up (the packaged robot).
 PARAMETERS = {
-    'robot_description': ('', 'Robot description YAML (path); empty = the packaged craft_like_4c robot'),
+    'robot_description': ('', 'Robot description YAML (path); '
+                              'empty = the packaged craft_like_4c robot'),
     'solver': ('ufknn', "Forward-kinematics solver: 'ufknn', 'newton' or 'lsq'"),
     'ufknn.hidden_nodes': (160, 'UFKNN hidden-layer width (count)'),
     'ufknn.optimizer': ('lm', "UFKNN training optimizer: 'lm' or 'sgd'"),
     'ufknn.learning_rate': (1e-4, 'UFKNN sgd learning rate (dimensionless)'),
     'ufknn.mu': (50.0, 'Weight mu of the wrench residuals in the loss, eq. 10 (dimensionless)'),
-    'ufknn.loss_threshold': (0.0, 'UFKNN stops training when the loss (eq. 10) is at or below this '
-                                  '(dimensionless); 0 = optimizer default (lm 1e-12, sgd 0.0015)'),
+    'ufknn.loss_threshold': (0.0, 'UFKNN stops training when the loss (eq. 10) is at or below '
+                                  'this (dimensionless); 0 = optimizer default '
+                                  '(lm 1e-12, sgd 0.0015)'),
     'ufknn.max_iterations': (0, 'UFKNN iteration cap per message (count); 0 = optimizer default '
                                 '(lm 50, sgd 20000)'),
     'diagnostics_period': (1.0, 'Period of the /diagnostics status (s)'),
-    'stale_wrench_timeout': (1.0, 'Warn when the latest gravity_wrench stamp is older than the latest '
-                                  'joint_states stamp by more than this (s); 0 = never'),
+    'stale_wrench_timeout': (1.0, 'Warn when the latest gravity_wrench stamp is older than the '
+                                  'latest joint_states stamp by more than this (s); 0 = never'),
     'cold_start_after_failures': (5, 'Consecutive failed solves after which the warm start is '
                                      're-seeded by a cold start (count)'),
-    'input_reliability': ('reliable', "joint_states subscription reliability: 'reliable' or 'best_effort'"),
-    'executor': ('lean', "Spin loop: 'lean' (joint_states and gravity_wrench taken from one reused wait set, "
-                         "everything else through rclpy's executor; lower latency and CPU at 1 kHz) or "
-                         "'rclpy' (rclpy.spin)"),
+    'input_reliability': ('reliable', 'joint_states subscription reliability: '
+                                      "'reliable' or 'best_effort'"),
+    'executor': ('lean', "Spin loop: 'lean' (joint_states and gravity_wrench taken from one "
+                         "reused wait set, everything else through rclpy's executor; lower "
+                         "latency and CPU at 1 kHz) or 'rclpy' (rclpy.spin)"),
 }
 
 
@@ -136,7 +140,8 @@ def _solver_class(name: str):
 
 
 def solver_kwargs(name: str, settings: dict) -> dict:
-    """The ``ufknn.*`` settings the chosen solver's constructor accepts.
+    """
+    Return the ``ufknn.*`` settings the chosen solver's constructor accepts.
 
     ``ufknn.*`` settings go to the UFKNN only (newton/lsq keep their own
     defaults, tuned for them); ``loss_threshold`` maps to ``accept_loss`` if
@@ -160,7 +165,8 @@ def solver_kwargs(name: str, settings: dict) -> dict:
 
 
 class FkProcessor:
-    """Message handling of fk_node without ROS spinning.
+    """
+    Message handling of fk_node without ROS spinning.
 
     ``handle_joint_state(msg)`` returns ``(pose_msg, tension_msg)`` for an
     accepted message or ``None``; ``handle_wrench(msg)`` stores a valid
@@ -185,7 +191,8 @@ class FkProcessor:
         self.robot = robot
         self.model = KinetostaticModel(robot, mu=mu)
         self.solver_name = solver
-        self.solver = make_solver(solver, self.model, **solver_kwargs(solver, solver_settings or {}))
+        self.solver = make_solver(solver, self.model,
+                                  **solver_kwargs(solver, solver_settings or {}))
         if initial_pose is not None and len(initial_pose) > 0:
             pose = np.asarray(initial_pose, dtype=float)
             if pose.shape != (6,) or not np.isfinite(pose).all():
@@ -206,7 +213,8 @@ class FkProcessor:
         # until a gravity_wrench arrives the solvers get wrench=None: the weight at the
         # solved pose (the torque of an off-centre centre of mass included)
         self._wrench_buf = np.empty(6)
-        self.wrench: np.ndarray | None = None        # None: the robot's weight (gravity at the pose)
+        # None: the robot's weight (gravity at the pose)
+        self.wrench: np.ndarray | None = None
         self.wrench_stamp_ns: int | None = None
         self.pose_msg = PoseStamped()
         self.pose_msg.header.frame_id = robot.base_frame
@@ -262,8 +270,8 @@ class FkProcessor:
         if self.last_stamp_ns is not None and ns < self.last_stamp_ns:
             self.stamp_backwards += 1
             self._log('info', 'stamp_backwards',
-                      f'joint_states stamp went backwards by {(self.last_stamp_ns - ns) * 1e-9:.6f} s '
-                      '(replay restarted?); accepted')
+                      'joint_states stamp went backwards by '
+                      f'{(self.last_stamp_ns - ns) * 1e-9:.6f} s (replay restarted?); accepted')
         self.last_stamp_ns = ns
 
         result = self._solve(lengths, self.wrench)
@@ -327,7 +335,7 @@ class FkProcessor:
             self.solve_times.append(result.solve_time)
 
     def _fast_accepted(self):
-        """The FKResult of the last accepted fast-path solve (built once, on demand)."""
+        """Return the FKResult of the last accepted fast-path solve (built once, on demand)."""
         if self._fast_result is None:
             lengths, wrench, elapsed = self._fast_inputs
             self._fast_result = self._result_from_output(
@@ -337,7 +345,7 @@ class FkProcessor:
 
     @property
     def last_result(self):
-        """The last solve's FKResult (any outcome), None before the first message."""
+        """Return the last solve's FKResult (any outcome), None before the first message."""
         return self._fast_accepted() if self._last_is_fast else self._last_result
 
     @property
@@ -421,7 +429,8 @@ class FkProcessor:
         self._seed_request = SEED_COLD_START
 
     def request_initial_pose(self, pose, frame_id: str = '') -> bool:
-        """Solve the next message from ``pose`` [x, y, z, roll, pitch, yaw] (m, rad, base frame).
+        """
+        Solve the next message from ``pose`` [x, y, z, roll, pitch, yaw] (m, rad, base frame).
 
         That chooses the equilibrium branch the warm start then follows. A
         pose that is not finite, or in a frame other than the base frame
@@ -444,7 +453,8 @@ class FkProcessor:
         return True
 
     def _solve_seed_request(self, lengths, wrench):
-        """Solve from the requested initial pose, else by a cold start; result or None.
+        """
+        Solve from the requested initial pose, else by a cold start; result or None.
 
         A pose that does not converge falls back to a cold start; the request
         is cleared once a message is solved (a failed cold start leaves a cold
@@ -478,12 +488,13 @@ class FkProcessor:
 
     # ------------------------------------------------------------- diagnostics
     def wrench_is_stale(self) -> bool:
-        if self.stale_wrench_timeout <= 0 or self.wrench_stamp_ns is None or self.last_stamp_ns is None:
+        if (self.stale_wrench_timeout <= 0 or self.wrench_stamp_ns is None
+                or self.last_stamp_ns is None):
             return False
         return (self.last_stamp_ns - self.wrench_stamp_ns) * 1e-9 > self.stale_wrench_timeout
 
     def diagnostic_status(self, hardware_id: str = '') -> DiagnosticStatus:
-        """The ``cdpr_fk: solver`` status (stability computed here, not per message)."""
+        """Build the ``cdpr_fk: solver`` status (stability computed here, not per message)."""
         from cdpr_fk.solvers import stability_eigenvalue
         st = DiagnosticStatus()
         st.name = topics.FK_DIAGNOSTIC_NAME
@@ -521,7 +532,8 @@ class FkProcessor:
             ('stamp went backwards', str(self.stamp_backwards)),
             ('cold starts', str(self.cold_starts)),
             ('stability (min Hessian eigenvalue)', f'{stability:.6g}'),
-            ('stable', str(bool(stability > 0)).lower() if math.isfinite(stability) else 'unknown'),
+            ('stable',
+             str(bool(stability > 0)).lower() if math.isfinite(stability) else 'unknown'),
             ('last error', self.last_error),
         ]
         values += self._seed_request_values()
@@ -553,7 +565,6 @@ class FkProcessor:
         st.level = level
         st.message = message
         return st
-
 
     # ------------------------------------------------------------- uncertainty
     # (issue 11) platform_pose_with_covariance: first-order covariance per accepted
@@ -656,6 +667,7 @@ class FkProcessor:
             values.append(('uncertainty error', f'{type(exc).__name__}: {exc}'))
         return values
 
+
 # ----------------------------------------------------------------------- node
 def _make_node_class():
     from rcl_interfaces.msg import ParameterDescriptor
@@ -675,8 +687,9 @@ def _make_node_class():
                 self.declare_parameter(name, default, ParameterDescriptor(description=text))
             self.declare_parameter(
                 'initial_pose', Parameter.Type.DOUBLE_ARRAY,
-                ParameterDescriptor(description='Initial pose [x, y, z, roll, pitch, yaw] (m, rad); '
-                                                'empty = cold start'))
+                ParameterDescriptor(
+                    description='Initial pose [x, y, z, roll, pitch, yaw] (m, rad); '
+                                'empty = cold start'))
             p = {name: self.get_parameter(name).value for name in PARAMETERS}
             try:
                 initial = self.get_parameter('initial_pose').value
@@ -688,10 +701,11 @@ def _make_node_class():
                 raise ConfigError(f'parameter initial_pose: expected 6 numbers, got {initial!r}')
             path = p['robot_description'] or str(packaged_robot_path())
             if p['ufknn.optimizer'] not in OPTIMIZERS:
-                raise ConfigError(f"parameter ufknn.optimizer: {p['ufknn.optimizer']!r} is not one of "
-                                  f"{', '.join(OPTIMIZERS)}")
+                raise ConfigError(f"parameter ufknn.optimizer: {p['ufknn.optimizer']!r} is not "
+                                  f"one of {', '.join(OPTIMIZERS)}")
             if p['executor'] not in EXECUTORS:
-                raise ConfigError(f"parameter executor: {p['executor']!r} is not one of {', '.join(EXECUTORS)}")
+                raise ConfigError(f"parameter executor: {p['executor']!r} is not one of "
+                                  f"{', '.join(EXECUTORS)}")
             self.executor_mode = p['executor']
             if not p['diagnostics_period'] > 0:
                 raise ConfigError('parameter diagnostics_period must be > 0 s')
@@ -708,10 +722,12 @@ def _make_node_class():
             try:
                 initial = [float(v) for v in initial]
             except (TypeError, ValueError):
-                raise ConfigError(f'parameter initial_pose: expected 6 numbers, got {initial!r}') from None
+                raise ConfigError(
+                    f'parameter initial_pose: expected 6 numbers, got {initial!r}') from None
             self.processor = FkProcessor(
                 robot, solver=p['solver'], solver_settings=settings, mu=float(p['ufknn.mu']),
-                initial_pose=initial, cold_start_after_failures=int(p['cold_start_after_failures']),
+                initial_pose=initial,
+                cold_start_after_failures=int(p['cold_start_after_failures']),
                 stale_wrench_timeout=float(p['stale_wrench_timeout']), log=self._log)
             self._declare_uncertainty_parameters()
             # compile or load the numba kernels now, not on the first message
@@ -736,9 +752,11 @@ def _make_node_class():
             self.pose_cov_pub = self.create_publisher(
                 PoseWithCovarianceStamped, topics.PLATFORM_POSE_WITH_COVARIANCE, qos.OUTPUT,
                 event_callbacks=pub_events)
-            self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)
-            self._wrench_sub = self.create_subscription(WrenchStamped, topics.GRAVITY_WRENCH, self._on_wrench,
-                                                        qos.WRENCH_INPUT, event_callbacks=sub_events)
+            self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
+                                                  qos.DIAGNOSTICS)
+            self._wrench_sub = self.create_subscription(WrenchStamped, topics.GRAVITY_WRENCH,
+                                                        self._on_wrench, qos.WRENCH_INPUT,
+                                                        event_callbacks=sub_events)
             self._joint_sub = self.create_subscription(JointState, topics.JOINT_STATES,
                                                        self._on_joint_state, in_qos,
                                                        event_callbacks=sub_events)
@@ -751,9 +769,10 @@ def _make_node_class():
             initial_txt = 'cold start' if self.processor.initial_pose is None else \
                 f'initial pose {self.processor.initial_pose.tolist()}'
             self.get_logger().info(
-                f"cdpr_fk ready: robot '{robot.name}' ({robot.num_cables} cables, {robot.source}), "
-                f"solver {p['solver']}, {initial_txt}, input {self.resolve_topic_name(topics.JOINT_STATES)}, "
-                f"kernels ready in {warm_up_s:.2f} s")
+                f"cdpr_fk ready: robot '{robot.name}' ({robot.num_cables} cables, "
+                f"{robot.source}), solver {p['solver']}, {initial_txt}, "
+                f'input {self.resolve_topic_name(topics.JOINT_STATES)}, '
+                f'kernels ready in {warm_up_s:.2f} s')
 
         def _declare_uncertainty_parameters(self) -> None:
             """Declare the uncertainty.* parameters and configure the processor's covariance."""
@@ -887,7 +906,7 @@ def _make_node_class():
             try:
                 markers_rate, tf_rate = float(p['markers_rate']), float(p['tf_rate'])
             except (TypeError, ValueError):
-                raise ConfigError(f"parameters markers_rate and tf_rate must be numbers (Hz), got "
+                raise ConfigError(f'parameters markers_rate and tf_rate must be numbers (Hz), got '
                                   f"{p['markers_rate']!r} and {p['tf_rate']!r}") from None
             if not isinstance(p['publish_tf'], bool):
                 raise ConfigError('parameter publish_tf must be true or false, got '
@@ -915,10 +934,10 @@ def _make_node_class():
                     from tf2_msgs.msg import TFMessage
                 except ImportError:
                     self.get_logger().info(
-                        f"publish_tf: tf2_msgs cannot be imported, so no {robot.base_frame} -> "
-                        f"{robot.platform_frame} transform on {topics.TF} (install tf2_msgs, "
-                        "e.g. ros-jazzy-tf2-msgs; cable_markers and platform_pose are in "
-                        "the base frame and need no TF)")
+                        f'publish_tf: tf2_msgs cannot be imported, so no {robot.base_frame} -> '
+                        f'{robot.platform_frame} transform on {topics.TF} (install tf2_msgs, '
+                        'e.g. ros-jazzy-tf2-msgs; cable_markers and platform_pose are in '
+                        'the base frame and need no TF)')
                 else:
                     # tf2_ros.TransformBroadcaster's QoS: reliable, volatile, depth 100
                     self.tf_pub = self.create_publisher(TFMessage, topics.TF,

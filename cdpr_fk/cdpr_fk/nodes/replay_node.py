@@ -1,4 +1,5 @@
-"""replay_node (node name ``cdpr_replay``): play a rosbag2 bag as ``ros2 bag play`` does.
+"""
+replay_node (node name ``cdpr_replay``): play a rosbag2 bag as ``ros2 bag play`` does.
 
 ``bag`` is any form :mod:`cdpr_msgs_py.bags` reads: a bag directory with
 ``metadata.yaml`` (split files played in order; mcap or sqlite3 storage;
@@ -50,7 +51,7 @@ def _fail(message: str) -> int:
 
 
 def _publisher_qos(topic: bags.TopicInfo, rate: float):
-    """QoS of the publisher for one recorded topic (rosbag2's adaptation, deep queue)."""
+    """Return the publisher QoS for one recorded topic (rosbag2's adaptation, deep queue)."""
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     try:
         profiles = bags.qos_profiles(topic)
@@ -66,11 +67,11 @@ def _publisher_qos(topic: bags.TopicInfo, rate: float):
     reliability = base.reliability
     if reliability == ReliabilityPolicy.SYSTEM_DEFAULT:
         reliability = ReliabilityPolicy.RELIABLE
-    kwargs = dict(history=HistoryPolicy.KEEP_LAST,
-                  depth=max(FALLBACK_DEPTH, int(base.depth or 0)),
-                  reliability=reliability,
-                  durability=base.durability,
-                  liveliness=base.liveliness)
+    kwargs = {'history': HistoryPolicy.KEEP_LAST,
+              'depth': max(FALLBACK_DEPTH, int(base.depth or 0)),
+              'reliability': reliability,
+              'durability': base.durability,
+              'liveliness': base.liveliness}
     for name in ('deadline', 'lifespan', 'liveliness_lease_duration'):
         d = getattr(base, name)
         if d is not None and d.nanoseconds > 0:
@@ -85,7 +86,7 @@ class Replayer:
                  clock: bool, wait_for_subscribers: float):
         if not bag:
             raise ReplayError("parameter 'bag' is empty: give the bag (directory, .mcap or "
-                              ".db3), e.g. -p bag:=recordings/run.mcap")
+                              '.db3), e.g. -p bag:=recordings/run.mcap')
         if not (rate >= 0.0) or rate != rate or rate == float('inf'):
             raise ReplayError(f"parameter 'rate' must be >= 0 (got {rate})")
         self.node = node
@@ -285,11 +286,13 @@ def main(args=None) -> int:
         if isinstance(raw_topics, str):  # topics:=/a or topics:='/a,/b'
             raw_topics = raw_topics.split(',')
         if not all(isinstance(t, str) for t in raw_topics):
-            raise ReplayError(f"parameter 'topics' must be a list of topic names, not {raw_topics!r}")
+            raise ReplayError(
+                f"parameter 'topics' must be a list of topic names, not {raw_topics!r}")
         topics = [t.strip() for t in raw_topics if t.strip()]
         try:
-            replayer = Replayer(node, str(p('bag').value or ''), float(rate), bool(p('loop').value),
-                                topics, bool(p('clock').value), float(wait))
+            replayer = Replayer(node, str(p('bag').value or ''), float(rate),
+                                bool(p('loop').value), topics, bool(p('clock').value),
+                                float(wait))
         except (TypeError, ValueError) as exc:
             raise ReplayError(f'bad parameter: {exc}') from None
         replayer.run(rclpy.ok)
