@@ -69,9 +69,9 @@ def run(robot_name: str, solver: str, count: int) -> dict:
     inner = proc._update_covariance
     cov_times = []
 
-    def timed(result, lengths):
+    def timed(*args):
         t0 = time.perf_counter()
-        inner(result, lengths)
+        inner(*args)
         cov_times.append(time.perf_counter() - t0)
 
     proc._update_covariance = timed
