@@ -353,6 +353,10 @@ def robot_to_dict(robot: Robot, calibration: dict | None = None) -> dict:
                  'length_per_unit': float(robot.length_per_unit[i])}
         for key in per_cable:
             cable[key] = float(getattr(robot, key)[i])
+        if robot.pulley_radius[i] > 0.0:
+            # a calibrated pulley robot must keep its pulleys
+            cable['pulley'] = {'radius': float(robot.pulley_radius[i]),
+                               'axis': fl(robot.pulley_axis[i])}
         cables.append(cable)
     data = {'robot': {'name': robot.name, 'base_frame': robot.base_frame,
                       'platform_frame': robot.platform_frame},

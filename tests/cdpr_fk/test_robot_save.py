@@ -9,7 +9,8 @@ from cdpr_fk.parameters import ALL_KINDS, parameter_names, ParameterSet
 from cdpr_fk.robot import load_robot, packaged_robot_path, RobotFileError, save_robot
 
 
-@pytest.mark.parametrize('name', ['craft_like_4c', 'asymmetric_3c', 'craft_8c'])
+@pytest.mark.parametrize('name', ['craft_like_4c', 'asymmetric_3c', 'craft_8c',
+                                  'craft_like_4c_pulley', 'mixed_pulley_4c'])
 def test_round_trip_is_exact(tmp_path, name):
     robot = load_robot(packaged_robot_path(name))
     pset = ParameterSet(robot, parameter_names(robot, ALL_KINDS))
@@ -19,8 +20,10 @@ def test_round_trip_is_exact(tmp_path, name):
     assert path.read_text().startswith('# a test\n# file\n')
     for field in ('exit_points', 'anchor_points', 'length_offset', 'length_per_unit',
                   'elastic_modulus', 'diameter', 'tension_min', 'tension_max',
-                  'center_of_mass'):
+                  'center_of_mass', 'pulley_radius'):
         np.testing.assert_array_equal(getattr(again, field), getattr(changed, field), field)
+    # the axis is normalized again when read: equal to the last bit or two
+    np.testing.assert_allclose(again.pulley_axis, changed.pulley_axis, rtol=0, atol=1e-15)
     assert again.mass == changed.mass
     assert again.characteristic_length == robot.characteristic_length
     assert again.cable_names == robot.cable_names and again.joint_names == robot.joint_names
