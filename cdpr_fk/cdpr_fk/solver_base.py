@@ -38,6 +38,18 @@ STATUS_INVALID_INPUT = 1
 STATUS_DEGENERATE_PULLEY = 6
 
 
+def as_length_array(undeformed_lengths) -> np.ndarray:
+    """
+    Return the lengths as the one array type the compiled kernels are built for.
+
+    Contiguous, writable float64 (m,): a read-only array (e.g. a robot's
+    frozen arrays) is another numba type and would compile the kernels again
+    on its first message (~10 s measured).
+    """
+    la = np.ascontiguousarray(undeformed_lengths, dtype=float)
+    return la if la.flags.writeable else la.copy()
+
+
 def output_size(num_cables: int) -> int:
     """
     Length of a solver's output buffer (:attr:`Solver.out`) for m cables.
@@ -479,7 +491,7 @@ class Solver:
             raise RuntimeError('solver not initialized: call initialize() or use cold_start()')
         started = time.perf_counter()
         # contiguous float64: the one array type the compiled kernels are built for
-        la = np.ascontiguousarray(undeformed_lengths, dtype=float)
+        la = as_length_array(undeformed_lengths)
         problem = invalid_input(self.model, la, wrench)
         if problem:
             m = self.model.num_cables
@@ -576,7 +588,7 @@ class FusedSolver(Solver):
     def solve_into(self, undeformed_lengths, wrench=None) -> int:
         if not self._ready:
             raise RuntimeError('solver not initialized: call initialize() or use cold_start()')
-        la = np.ascontiguousarray(undeformed_lengths, dtype=float)
+        la = as_length_array(undeformed_lengths)
         if wrench is None and la.ndim == 1:     # the common case: one compiled call
             return self._kernel(self._blob, la, self._no_wrench, False)
         return self._fused(la, wrench)
@@ -585,7 +597,7 @@ class FusedSolver(Solver):
         if not self._ready:
             raise RuntimeError('solver not initialized: call initialize() or use cold_start()')
         started = time.perf_counter()
-        la = np.ascontiguousarray(undeformed_lengths, dtype=float)
+        la = as_length_array(undeformed_lengths)
         if wrench is None and la.ndim == 1:
             status = self._kernel(self._blob, la, self._no_wrench, False)
         else:
@@ -599,7 +611,7 @@ class FusedSolver(Solver):
                            solve_time: float = 0.0) -> FKResult:
         m = self.model.num_cables
         if self.out[2 * (m + 6) + m + 2] == STATUS_INVALID_INPUT:
-            la = np.ascontiguousarray(undeformed_lengths, dtype=float)
+            la = as_length_array(undeformed_lengths)
             problem = invalid_input(self.model, la, wrench)
             return FKResult.from_output(self.model, self.out, np.full(m, np.nan), self.name,
                                         self.accept_loss, solve_time,

@@ -26,7 +26,8 @@ from .kinetostatics import (
 )
 # The shared base, re-exported: every public name stays importable from here.
 from .solver_base import (  # noqa: F401
-    _finite, _finite_taut_plausible, _positive_and_finite, DEFAULT_ACCEPT_LOSS, finish_output,
+    _finite, _finite_taut_plausible, _positive_and_finite, as_length_array, DEFAULT_ACCEPT_LOSS,
+    finish_output,
     FKResult, FusedSolver, initial_tensions, invalid_input, make_result, MAX_STRAIN,
     message_input_ok, output_size, PackedArrays, segment, segment2d, Solver, STATUS_NAMES,
     STATUS_OK)
@@ -216,7 +217,7 @@ def newton_solve(model: KinetostaticModel, undeformed_lengths, wrench, pose0, te
     """
     y0 = np.concatenate([np.asarray(pose0, float), np.asarray(tensions0, float)])
     wrench_n, use_com = model.wrench_input(wrench)
-    return _newton_kernel(y0, np.ascontiguousarray(undeformed_lengths, dtype=float), wrench_n,
+    return _newton_kernel(y0, as_length_array(undeformed_lengths), wrench_n,
                           use_com, model.params, int(max_iterations), float(loss_tolerance),
                           float(step_tolerance), float(damping))
 
@@ -390,7 +391,7 @@ def cold_start(model: KinetostaticModel, undeformed_lengths, wrench=None,
     ``converged`` is False when no start converged to a taut equilibrium.
     """
     started = time.perf_counter()
-    la = np.ascontiguousarray(undeformed_lengths, dtype=float)
+    la = as_length_array(undeformed_lengths)
     robot = model.robot
     problem = invalid_input(model, la, wrench)
     if problem:
@@ -408,7 +409,8 @@ def cold_start(model: KinetostaticModel, undeformed_lengths, wrench=None,
             loss = float(r @ r)
             t = y[6:]
             if not (np.isfinite(loss) and loss <= accept_loss and np.all(t >= 0.0)
-                    and np.all(t <= MAX_STRAIN * model.axial_stiffness)):
+                    and np.all(t <= MAX_STRAIN * model.axial_stiffness)
+                    and model.first_degenerate_cable(y[:6]) < 0):
                 continue
             pose = y[:6].copy()
             pose[3:] = (pose[3:] + np.pi) % (2 * np.pi) - np.pi   # wrap angles

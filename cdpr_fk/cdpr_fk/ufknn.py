@@ -40,6 +40,7 @@ import numpy as np
 
 from .kinetostatics import evaluate_kernel, KinetostaticModel, solve_small_work
 from .solver_base import (
+    as_length_array,
     DEFAULT_ACCEPT_LOSS,
     finish_output,
     FKResult,
@@ -224,7 +225,7 @@ class UFKNN(FusedSolver):
     def predict(self, undeformed_lengths, wrench=None) -> np.ndarray:
         """Return the network's output y = [s, t] (6+m,) for an input, without training."""
         y = np.empty(self.model.num_unknowns)
-        _ufknn_predict(self._blob, np.ascontiguousarray(undeformed_lengths, dtype=float),
+        _ufknn_predict(self._blob, as_length_array(undeformed_lengths),
                        np.ascontiguousarray(self._wrench_input(wrench), dtype=float), y)
         return y
 

@@ -604,13 +604,19 @@ def calibrated_parameter_term(model: KinetostaticModel):
     if cov.shape != (len(names), len(names)) or not len(names):
         return None, None, (f'calibration covariance of shape {cov.shape} does not match '
                             f'{len(names)} parameter names')
-    try:
-        from .parameters import residual_parameter_jacobian
-    except ImportError:
-        return None, None, 'this build has no parameter Jacobian (cdpr_fk.parameters)'
+    from .parameters import residual_parameter_jacobian
+
+    # The record's stiffness factor is relative to the nominal robot, the Jacobian's
+    # to the calibrated one (factor 1 there): EA = EA_nominal f = EA_calibrated g,
+    # so dF/df = dF/dg / f_fitted.
+    stiffness_scale = np.ones(len(names))
+    fitted = record.get('fitted_values')
+    if fitted is not None and 'cable_properties.stiffness_factor' in names:
+        j = names.index('cable_properties.stiffness_factor')
+        stiffness_scale[j] = 1.0 / float(fitted[j])
 
     def jacobian(pose, tensions, undeformed_lengths, wrench):
         return residual_parameter_jacobian(model, names, pose, tensions, undeformed_lengths,
-                                           wrench)
+                                           wrench) * stiffness_scale
 
     return cov, jacobian, ''

@@ -13,7 +13,7 @@ import pytest
 
 from cdpr_fk import uncertainty as unc
 from cdpr_fk.kinetostatics import KinetostaticModel, rotation_matrix
-from cdpr_fk.robot import load_robot
+from cdpr_fk.robot import load_robot, packaged_robot_path
 from cdpr_fk.simulation import InfeasiblePose, simulate_path, spiral_path
 from cdpr_fk.solvers import newton_solve
 
@@ -420,3 +420,31 @@ def test_parameter_term_matches_a_monte_carlo_of_perturbed_geometry():
         errors[k, 6:] = y[6:] - t
     worst, frob = _agreement(u, errors)
     assert worst < 0.10 and frob < 0.15, (worst, frob)
+
+
+def test_calibrated_stiffness_column_is_relative_to_the_nominal_robot():
+    """The record's stiffness factor f is relative to the nominal robot (fitted 1.2 here)."""
+    import dataclasses
+
+    from cdpr_fk.solvers import initial_tensions
+    from cdpr_fk.uncertainty import calibrated_parameter_term
+    nominal = load_robot(packaged_robot_path('craft_like_4c'))
+    fitted = 1.2
+
+    def with_factor(f, record=None):
+        return dataclasses.replace(nominal, elastic_modulus=nominal.elastic_modulus * f,
+                                   calibration=record)
+
+    record = {'parameter_names': ['cable_properties.stiffness_factor'],
+              'fitted_values': [fitted], 'covariance': [[1e-4]]}
+    model = KinetostaticModel(with_factor(fitted, record))
+    pose = np.array([0.1, -0.05, 1.2, 0.01, -0.02, 0.03])
+    t = initial_tensions(model, pose)
+    la = model.undeformed_lengths(pose, t) * (1 + 1e-4)
+    _, jacobian, reason = calibrated_parameter_term(model)
+    assert jacobian is not None, reason
+    column = jacobian(pose, t, la, None)[:, 0]
+    h = 1e-6
+    fd = (KinetostaticModel(with_factor(fitted + h)).residuals(pose, t, la)
+          - KinetostaticModel(with_factor(fitted - h)).residuals(pose, t, la)) / (2 * h)
+    np.testing.assert_allclose(column, fd, rtol=1e-5, atol=1e-9 * np.abs(fd).max())

@@ -44,6 +44,10 @@ for k in range(3):
     msg.position = [float(v) for v in pos]
     assert processor.handle_joint_state(msg) is not None, processor.last_error
 processor.diagnostic_status()
+frozen = la.copy()
+frozen.setflags(write=False)     # e.g. computed from a robot's read-only arrays
+processor.solver.solve_into(frozen, None)
+processor.solver.solve(frozen)
 after = compiled()
 new = sorted(k for k in after if after[k] != before.get(k, 0))
 print(' '.join(new))

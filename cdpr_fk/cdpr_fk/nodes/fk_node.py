@@ -379,6 +379,9 @@ class FkProcessor:
         self.consecutive_failures = 0
         self._last_accepted = (result, lengths.copy(), None if wrench is None else wrench.copy())
         self._fast_inputs = None
+        # a seed (cold start, initialpose, re-seed) may have changed branch: the
+        # cached model-parameter Jacobian belongs to the old pose
+        self._parameter_jacobian_value = None
         return result
 
     def _warm_solve(self, lengths, wrench):
@@ -707,8 +710,8 @@ def _make_node_class():
                 raise ConfigError(f"parameter executor: {p['executor']!r} is not one of "
                                   f"{', '.join(EXECUTORS)}")
             self.executor_mode = p['executor']
-            if not p['diagnostics_period'] > 0:
-                raise ConfigError('parameter diagnostics_period must be > 0 s')
+            if not (p['diagnostics_period'] > 0 and math.isfinite(p['diagnostics_period'])):
+                raise ConfigError('parameter diagnostics_period must be a finite number > 0 s')
             robot = load_robot(Path(path).expanduser())
             settings = {
                 'hidden_nodes': int(p['ufknn.hidden_nodes']),

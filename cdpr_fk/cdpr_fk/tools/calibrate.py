@@ -371,16 +371,19 @@ def run(args) -> int:
         report_dir.mkdir(parents=True, exist_ok=True)
         (report_dir / 'calibration.json').write_text(json.dumps(summary, indent=2))
         _figures(report_dir, result, before, after)
-    p_b, p_a = before_fit['position_error_mm'], after_fit['position_error_mm']
+
+    def stat(errors, key):
+        # null when every FK solve failed: printed as nan, never a traceback
+        return (errors.get('position_error_mm') or {}).get(key, float('nan'))
+
     print(f'cdpr_calibrate: wrote {args.out}: {len(result.names)} parameters from '
           f'{result.samples} samples in {fit_time:.1f} s; FK position error on the calibration '
-          f'data {p_b["mean"]:.3f} -> {p_a["mean"]:.3f} mm mean')
+          f'data {stat(before_fit, "mean"):.3f} -> {stat(after_fit, "mean"):.3f} mm mean')
     if validation:
         vb, va = validation['nominal'], validation['calibrated']
         print(f'cdpr_calibrate: validation {Path(args.validation_bag).name}: position '
-              f'{vb["position_error_mm"]["mean"]:.3f} -> {va["position_error_mm"]["mean"]:.3f} '
-              f'mm mean, {vb["position_error_mm"]["max"]:.3f} -> '
-              f'{va["position_error_mm"]["max"]:.3f} mm max')
+              f'{stat(vb, "mean"):.3f} -> {stat(va, "mean"):.3f} mm mean, '
+              f'{stat(vb, "max"):.3f} -> {stat(va, "max"):.3f} mm max')
     if result.unidentifiable:
         print(f'cdpr_calibrate: {len(result.unidentifiable)} parameter combination(s) mostly '
               'set by the priors (see calibration.json "unidentifiable")')
