@@ -2,8 +2,9 @@
 Robot description: loading and validating the robot YAML file.
 
 The schema is the one in INTERFACE.md (``robot``, ``platform``,
-``cable_properties``, ``cables``). Every error names the file and the key, so
-a lab editing its own robot file is told exactly what to fix.
+``cable_properties``, ``cables``, and the optional ``imu``). Every error names
+the file and the key, so a lab editing its own robot file is told exactly what
+to fix.
 """
 from __future__ import annotations
 
@@ -19,16 +20,43 @@ GRAVITY = 9.81  # m/s^2, the paper's g (eq. 10)
 
 _ROBOTS_DIR = Path(__file__).resolve().parent / 'robots'
 
-_TOP_KEYS = {'robot', 'platform', 'cable_properties', 'cables', 'calibration'}
+_TOP_KEYS = {'robot', 'platform', 'cable_properties', 'cables', 'calibration', 'imu'}
 #: Keys of the optional ``calibration:`` record written by cdpr_calibrate.
 _CALIBRATION_KEYS = {'parameter_names', 'nominal_values', 'fitted_values', 'standard_deviations',
                      'covariance', 'tool', 'recording', 'nominal_robot', 'simulated', 'notes'}
 _ROBOT_KEYS = {'name', 'base_frame', 'platform_frame'}
-_PLATFORM_KEYS = {'mass', 'center_of_mass', 'characteristic_length'}
-_CABLE_PROPERTY_KEYS = {'elastic_modulus', 'diameter', 'tension_min', 'tension_max'}
+_PLATFORM_KEYS = {'mass', 'center_of_mass', 'characteristic_length', 'inertia'}
+_CABLE_PROPERTY_KEYS = {'elastic_modulus', 'diameter', 'tension_min', 'tension_max', 'damping',
+                        'load_cell_gain', 'load_cell_offset'}
 _CABLE_KEYS = {'name', 'joint', 'exit_point', 'anchor_point', 'length_offset',
                'length_per_unit', 'pulley'} | _CABLE_PROPERTY_KEYS
 _PULLEY_KEYS = {'radius', 'axis'}
+_IMU_KEYS = {'frame_id', 'position', 'orientation'}
+#: Optional per-cable properties (cable_properties or the cable) and their defaults.
+_OPTIONAL_CABLE_DEFAULTS = {'damping': 0.0, 'load_cell_gain': 1.0, 'load_cell_offset': 0.0}
+
+
+@dataclass(frozen=True, eq=False)
+class ImuMount:
+    """
+    Where a platform IMU or inclinometer sits (robot file key ``imu``).
+
+    Attributes
+    ----------
+    frame_id : str
+        ``header.frame_id`` of its sensor_msgs/Imu messages.
+    position : array, shape (3,)
+        Origin of the IMU frame, platform frame, m.
+    orientation : array, shape (3,)
+        [roll, pitch, yaw] (rad) of the IMU axes in the platform frame,
+        R_mount = Rz(yaw) Ry(pitch) Rx(roll) maps IMU-frame vectors to the
+        platform frame.
+
+    """
+
+    frame_id: str
+    position: np.ndarray
+    orientation: np.ndarray
 
 
 class RobotFileError(ValueError):
@@ -61,6 +89,17 @@ class Robot:
         Unit swivel axis of each pulley, base frame, pointing the way the
         cable travels when it reaches the exit point from the winch
         ([0, 0, 1] where there is no pulley; unused there).
+    inertia : array, shape (3, 3), or None
+        Platform inertia tensor about the centre of mass, platform axes,
+        kg m^2 (``platform.inertia``); None when the file gives none (then
+        only the static model can run).
+    damping : array, shape (m,)
+        Kelvin-Voigt cable damping D_i, N s (default 0): tension
+        t_i = max(0, (E A_i (L_i - l_a,i) + D_i dL_i/dt) / l_a,i).
+    load_cell_gain, load_cell_offset : array, shape (m,)
+        Load-cell model: measured tension = gain * t + offset (N); defaults 1, 0.
+    imu : ImuMount or None
+        The platform IMU / inclinometer mount (robot file key ``imu``).
 
     """
 
@@ -86,18 +125,23 @@ class Robot:
     source: str = field(default='<memory>')
     #: The file's ``calibration:`` record (dict) when it was written by cdpr_calibrate, else None.
     calibration: dict | None = None
+    inertia: np.ndarray | None = None
+    damping: np.ndarray = None
+    load_cell_gain: np.ndarray = None
+    load_cell_offset: np.ndarray = None
+    imu: ImuMount | None = None
 
     def __post_init__(self):
-        # Robots built in code without pulleys: straight cables.
+        # Robots built in code without pulleys, damping or load-cell models: the defaults.
         m = len(self.cable_names)
-        if self.pulley_radius is None:
-            radius = np.zeros(m)
-            radius.setflags(write=False)
-            object.__setattr__(self, 'pulley_radius', radius)
-        if self.pulley_axis is None:
-            axis = np.tile([0.0, 0.0, 1.0], (m, 1))
-            axis.setflags(write=False)
-            object.__setattr__(self, 'pulley_axis', axis)
+        defaults = {'pulley_radius': np.zeros(m), 'pulley_axis': np.tile([0.0, 0.0, 1.0], (m, 1)),
+                    'damping': np.full(m, _OPTIONAL_CABLE_DEFAULTS['damping']),
+                    'load_cell_gain': np.full(m, _OPTIONAL_CABLE_DEFAULTS['load_cell_gain']),
+                    'load_cell_offset': np.full(m, _OPTIONAL_CABLE_DEFAULTS['load_cell_offset'])}
+        for key, value in defaults.items():
+            if getattr(self, key) is None:
+                value.setflags(write=False)
+                object.__setattr__(self, key, value)
 
     @property
     def num_cables(self) -> int:
@@ -107,6 +151,11 @@ class Robot:
     def has_pulleys(self) -> bool:
         """Tell whether any cable runs over a swivel pulley (radius > 0)."""
         return bool(np.any(self.pulley_radius > 0.0))
+
+    @property
+    def has_inertia(self) -> bool:
+        """Tell whether the file gives ``platform.inertia`` (rigid-body dynamics possible)."""
+        return self.inertia is not None
 
     @property
     def axial_stiffness(self) -> np.ndarray:
@@ -219,13 +268,24 @@ def robot_from_dict(data: Any, source: str = '<memory>') -> Robot:
     platform_frame = text(required(rob, 'platform_frame', 'robot'), 'robot.platform_frame')
     mass = number(required(plat, 'mass', 'platform'), 'platform.mass', positive=True)
     com = vector3(plat.get('center_of_mass', [0.0, 0.0, 0.0]), 'platform.center_of_mass')
+    inertia = _inertia(plat['inertia'], fail, number) if 'inertia' in plat else None
     for k in _CABLE_PROPERTY_KEYS:
         if k in shared:
             number(shared[k], f'cable_properties.{k}')
+    imu = None
+    if 'imu' in top:
+        mount = mapping(top['imu'], 'imu', _IMU_KEYS)
+        # every key required: a mount assumed at P would be a silent wrong answer
+        imu = ImuMount(frame_id=text(required(mount, 'frame_id', 'imu'), 'imu.frame_id'),
+                       position=vector3(required(mount, 'position', 'imu'), 'imu.position'),
+                       orientation=vector3(required(mount, 'orientation', 'imu'),
+                                           'imu.orientation'))
+        for a in (imu.position, imu.orientation):
+            a.setflags(write=False)
 
     names, joints, exits, anchors, radii, axes = [], [], [], [], [], []
     props = {k: [] for k in ('elastic_modulus', 'diameter', 'tension_min', 'tension_max',
-                             'length_offset', 'length_per_unit')}
+                             'length_offset', 'length_per_unit', *_OPTIONAL_CABLE_DEFAULTS)}
     for i, cable in enumerate(cables):
         prefix = f'cables[{i}]'
         cable = mapping(cable, prefix, _CABLE_KEYS)
@@ -257,6 +317,13 @@ def robot_from_dict(data: Any, source: str = '<memory>') -> Robot:
                 raise fail(f'{prefix}.{k}', 'missing required key '
                            '(set it in cable_properties or on the cable)')
             props[k].append(number(value, f'{prefix}.{k}', positive=k != 'tension_min'))
+        for k, default in _OPTIONAL_CABLE_DEFAULTS.items():
+            value = number(cable.get(k, shared.get(k, default)), f'{prefix}.{k}')
+            if k == 'damping' and value < 0.0:
+                raise fail(f'{prefix}.damping', f'must be >= 0 N s, got {value}')
+            if k == 'load_cell_gain' and value <= 0.0:
+                raise fail(f'{prefix}.load_cell_gain', f'must be > 0, got {value}')
+            props[k].append(value)
         props['length_offset'].append(number(cable.get('length_offset', 0.0),
                                              f'{prefix}.length_offset'))
         lpu = number(cable.get('length_per_unit', 1.0), f'{prefix}.length_per_unit')
@@ -303,7 +370,35 @@ def robot_from_dict(data: Any, source: str = '<memory>') -> Robot:
                  length_offset=arr(props['length_offset']),
                  length_per_unit=arr(props['length_per_unit']),
                  characteristic_length=r, pulley_radius=arr(radii), pulley_axis=arr(axes),
-                 source=source, calibration=calibration)
+                 source=source, calibration=calibration, inertia=inertia,
+                 damping=arr(props['damping']), load_cell_gain=arr(props['load_cell_gain']),
+                 load_cell_offset=arr(props['load_cell_offset']), imu=imu)
+
+
+def _inertia(value: Any, fail, number) -> np.ndarray:
+    """
+    Validate ``platform.inertia``: a symmetric, positive-definite 3x3 (kg m^2).
+
+    The principal moments must satisfy the triangle inequality (a rigid body's
+    I_1 + I_2 >= I_3), so a typo in one entry is caught here, not as a
+    diverging simulation.
+    """
+    key = 'platform.inertia'
+    if not (isinstance(value, (list, tuple)) and len(value) == 3
+            and all(isinstance(row, (list, tuple)) and len(row) == 3 for row in value)):
+        raise fail(key, f'must be 3 rows of 3 numbers (kg m^2), got {value!r}')
+    inertia = np.array([[number(v, key) for v in row] for row in value])
+    if not np.allclose(inertia, inertia.T, rtol=1e-9, atol=1e-12):
+        raise fail(key, 'must be symmetric')
+    inertia = 0.5 * (inertia + inertia.T)
+    moments = np.linalg.eigvalsh(inertia)
+    if not moments[0] > 0.0:
+        raise fail(key, f'must be positive definite (principal moments {moments.tolist()})')
+    if moments[0] + moments[1] < moments[2] * (1.0 - 1e-9):
+        raise fail(key, 'principal moments violate the triangle inequality I1 + I2 >= I3 '
+                        f'({moments.tolist()} kg m^2): not a rigid body')
+    inertia.setflags(write=False)
+    return inertia
 
 
 def _check_calibration(record: dict, fail) -> dict:
@@ -338,10 +433,13 @@ def robot_to_dict(robot: Robot, calibration: dict | None = None) -> dict:
         return [float(x) for x in v]
 
     shared, per_cable = {}, []
-    for key in ('elastic_modulus', 'diameter', 'tension_min', 'tension_max'):
+    for key in ('elastic_modulus', 'diameter', 'tension_min', 'tension_max',
+                *_OPTIONAL_CABLE_DEFAULTS):
         values = np.asarray(getattr(robot, key), dtype=float)
         if np.all(values == values[0]):
-            shared[key] = float(values[0])
+            # optional keys at their default are not written: the file stays as it was
+            if values[0] != _OPTIONAL_CABLE_DEFAULTS.get(key):
+                shared[key] = float(values[0])
         else:
             per_cable.append(key)
     cables = []
@@ -364,6 +462,11 @@ def robot_to_dict(robot: Robot, calibration: dict | None = None) -> dict:
                          'center_of_mass': fl(robot.center_of_mass),
                          'characteristic_length': float(robot.characteristic_length)},
             'cable_properties': shared, 'cables': cables}
+    if robot.inertia is not None:
+        data['platform']['inertia'] = [fl(row) for row in robot.inertia]
+    if robot.imu is not None:
+        data['imu'] = {'frame_id': robot.imu.frame_id, 'position': fl(robot.imu.position),
+                       'orientation': fl(robot.imu.orientation)}
     record = calibration if calibration is not None else robot.calibration
     if record is not None:
         data['calibration'] = record
