@@ -33,62 +33,10 @@ from numba import njit
 import numpy as np
 
 from .robot import Robot
+# re-exported: the rotation helpers' home is cdpr_fk.rotation
+from .rotation import angular_velocity_map, rotation_and_derivatives, rotation_matrix  # noqa: F401
 
 POSE_SIZE = 6
-
-
-def rotation_matrix(angles: np.ndarray) -> np.ndarray:
-    """R = Rz(psi) Ry(theta) Rx(phi) for ``angles = [phi, theta, psi]``, shape (3, 3)."""
-    return rotation_and_derivatives(angles)[0]
-
-
-def rotation_and_derivatives(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """
-    R and its partial derivatives with respect to phi, theta, psi.
-
-    Returns
-    -------
-    R : array, shape (3, 3)
-    dR : array, shape (3, 3, 3)
-        ``dR[k]`` is dR / d angles[k].
-
-    """
-    # Written out element by element: this runs several times per message and
-    # building six 3x3 factors and multiplying them costs ~10x more.
-    phi, theta, psi = float(angles[0]), float(angles[1]), float(angles[2])
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-    out = np.array([
-        # R
-        cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf,
-        sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf,
-        -st, ct * sf, ct * cf,
-        # dR/dphi
-        0.0, cp * st * cf + sp * sf, -cp * st * sf + sp * cf,
-        0.0, sp * st * cf - cp * sf, -sp * st * sf - cp * cf,
-        0.0, ct * cf, -ct * sf,
-        # dR/dtheta
-        -cp * st, cp * ct * sf, cp * ct * cf,
-        -sp * st, sp * ct * sf, sp * ct * cf,
-        -ct, -st * sf, -st * cf,
-        # dR/dpsi
-        -sp * ct, -sp * st * sf - cp * cf, -sp * st * cf + cp * sf,
-        cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf,
-        0.0, 0.0, 0.0,
-    ]).reshape(4, 3, 3)
-    return out[0], out[1:]
-
-
-def angular_velocity_map(angles: np.ndarray) -> np.ndarray:
-    """
-    E such that omega = E [phi', theta', psi'] for R = Rz(psi) Ry(theta) Rx(phi).
-
-    omega (base frame) = psi' e_z + theta' Rz(psi) e_y + phi' Rz(psi) Ry(theta) e_x.
-    """
-    theta, psi = float(angles[1]), float(angles[2])
-    ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
-    return np.array([[cp * ct, -sp, 0.0], [sp * ct, cp, 0.0], [-st, 0.0, 1.0]])
 
 
 #: Distance (m) from the swivel axis below which an anchor point makes the

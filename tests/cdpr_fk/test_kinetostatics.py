@@ -183,3 +183,37 @@ def test_energy_gradient_matches_fd_and_vanishes_at_equilibrium(name):
 def test_invalid_mu():
     with pytest.raises(ValueError, match="mu"):
         model("craft_like_4c", mu=-1.0)
+
+
+def test_rotation_helpers_against_elementary_rotations():
+    """cdpr_fk.rotation against Rz Ry Rx built from elementary rotations (independent form)."""
+    from cdpr_fk import rotation
+
+    def rx(a):
+        return np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+
+    def ry(a):
+        return np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+
+    def rz(a):
+        return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+
+    rng = np.random.default_rng(4)
+    for angles in rng.uniform(-3.0, 3.0, (20, 3)):
+        expected = rz(angles[2]) @ ry(angles[1]) @ rx(angles[0])
+        np.testing.assert_allclose(rotation.rotation_matrix(angles), expected, atol=1e-15)
+        R, dR = rotation.rotation_and_derivatives(angles)
+        np.testing.assert_allclose(R, expected, atol=1e-15)
+        h = 1e-6
+        for k in range(3):
+            d = np.zeros(3)
+            d[k] = h
+            fd = (rz((angles + d)[2]) @ ry((angles + d)[1]) @ rx((angles + d)[0])
+                  - rz((angles - d)[2]) @ ry((angles - d)[1]) @ rx((angles - d)[0])) / (2 * h)
+            np.testing.assert_allclose(dR[k], fd, atol=1e-9)
+        # omega from skew(omega) = dR/dt R^T for angle rates `rates`
+        rates = rng.normal(size=3)
+        skew = sum(dR[k] * rates[k] for k in range(3)) @ R.T
+        omega = np.array([skew[2, 1], skew[0, 2], skew[1, 0]])
+        np.testing.assert_allclose(rotation.angular_velocity_map(angles) @ rates, omega,
+                                   atol=1e-13)
