@@ -79,7 +79,7 @@ def up_in_imu_jacobian(angles, R_mount) -> np.ndarray:
 @njit(cache=True)
 def tilt_angles(f):
     """
-    Return (roll, pitch) (rad) of a sensor frame from the specific force ``f`` (3,) it reads at rest.
+    Return (roll, pitch) (rad) of a sensor frame from the specific force ``f`` (3,) read at rest.
 
     For a frame whose orientation is Rz(yaw) Ry(pitch) Rx(roll) relative to a
     level frame, ``f / g = [-sin pitch, sin roll cos pitch, cos roll cos pitch]``:
