@@ -112,7 +112,7 @@ def test_normalized_jacobian_matches_central_differences(robot):
 
 
 def test_finite_difference_fallback_agrees_with_the_analytic_jacobian(robot):
-    # the path taken for robots with pulleys (whose geometry derivatives are not written out)
+    # without pulleys the two paths of model_terms must agree
     pset = ParameterSet(robot, parameter_names(robot, ALL_KINDS))
     pose, tensions, positions = _sample(robot)
     analytic = model_terms(pset, robot, pose[None], tensions[None], positions[None])[2]
@@ -120,3 +120,46 @@ def test_finite_difference_fallback_agrees_with_the_analytic_jacobian(robot):
                           finite_differences=True)[2]
     np.testing.assert_allclose(numeric, analytic, rtol=1e-5, atol=1e-6)
     assert not has_pulleys(robot)
+
+
+def test_pulley_robot_parameter_jacobian_matches_differences_of_the_model():
+    """
+    A swivel-pulley robot's parameter Jacobian (the path model_terms takes by default).
+
+    Truth: central differences of KinetostaticModel.residuals of perturbed robots
+    (the pulley geometry included), not of model_terms. The straight-cable formulas
+    differ from it by far more than the tolerance, so the pulley path must be the
+    one taken.
+    """
+    robot = load_robot(packaged_robot_path('craft_like_4c_pulley'))
+    assert has_pulleys(robot)
+    names = parameter_names(robot, ALL_KINDS)
+    model = KinetostaticModel(robot)
+    pose = np.array([0.3, -0.2, 1.2, 0.04, -0.03, 0.1])
+    tensions = np.array([20.0, 25.0, 22.0, 18.0])
+    lengths = model.elongated_lengths(pose) * 0.999
+    J = residual_parameter_jacobian(model, names, pose, tensions, lengths)
+    pset = ParameterSet(robot, names)
+    theta = pset.vector(robot)
+    positions = robot.positions_from_undeformed_lengths(lengths)
+    fd = np.empty_like(J)
+    for j in range(len(names)):
+        h = 1e-6 * max(1.0, abs(theta[j]))
+        out = []
+        for sign in (1, -1):
+            t = theta.copy()
+            t[j] += sign * h
+            rob = pset.robot(t)
+            out.append(KinetostaticModel(rob).residuals(
+                pose, tensions, rob.undeformed_lengths_from_positions(positions)))
+        fd[:, j] = (out[0] - out[1]) / (2 * h)
+    scale = np.abs(fd).max(axis=0)
+    for j, name in enumerate(names):
+        np.testing.assert_allclose(J[:, j], fd[:, j], rtol=1e-5,
+                                   atol=1e-6 * max(1.0, scale[j]), err_msg=name)
+    # the straight-cable formulas are wrong here: the check above sees the difference
+    pset_all = ParameterSet(robot, names)
+    straight = model_terms(pset_all, robot, pose[None], tensions[None], positions[None],
+                           finite_differences=False)[2][0]
+    default = model_terms(pset_all, robot, pose[None], tensions[None], positions[None])[2][0]
+    assert np.abs(straight - default).max() > 1e3 * 1e-6 * max(1.0, np.abs(default).max())
