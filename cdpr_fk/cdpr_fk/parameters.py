@@ -36,8 +36,10 @@ from typing import Sequence
 from numba import njit
 import numpy as np
 
-from .kinetostatics import evaluate_kernel, KinetostaticModel
+from .kinetostatics import KinetostaticModel
+from .model_kernel import evaluate_kernel_work, MODEL_WORK_SIZE
 from .robot import Robot
+from .rotation import rotation_into
 
 AXES = ('x', 'y', 'z')
 
@@ -212,9 +214,10 @@ class ParameterSet:
 @njit(cache=True)
 def _batch_kernel(poses, tensions, lengths_hat, wrenches_n, use_com, params, res, J):
     """Evaluate the model kernel for N samples into res (N, m+6) and J (N, m+6, 6+m)."""
+    work = np.empty(MODEL_WORK_SIZE)
     for k in range(poses.shape[0]):
-        evaluate_kernel(poses[k], tensions[k], lengths_hat[k], wrenches_n[k], use_com, params,
-                        True, res[k], J[k])
+        evaluate_kernel_work(poses[k], tensions[k], lengths_hat[k], wrenches_n[k], use_com,
+                             params, True, res[k], J[k], work)
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -226,14 +229,16 @@ def _skew(v: np.ndarray) -> np.ndarray:
     return out
 
 
+@njit(cache=True)
+def _rotations_kernel(angles, R):
+    for k in range(angles.shape[0]):
+        rotation_into(angles[k], R[k])
+
+
 def rotation_matrices(angles: np.ndarray) -> np.ndarray:
-    """R = Rz(psi) Ry(theta) Rx(phi) for angles (N, 3) -> (N, 3, 3)."""
-    f, t, p = angles[:, 0], angles[:, 1], angles[:, 2]
-    cf, sf, ct, st, cp, sp = np.cos(f), np.sin(f), np.cos(t), np.sin(t), np.cos(p), np.sin(p)
+    """R = Rz(psi) Ry(theta) Rx(phi) for angles (N, 3) -> (N, 3, 3) (:mod:`cdpr_fk.rotation`)."""
     R = np.empty((len(angles), 3, 3))
-    R[:, 0, 0], R[:, 0, 1], R[:, 0, 2] = cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf
-    R[:, 1, 0], R[:, 1, 1], R[:, 1, 2] = sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf
-    R[:, 2, 0], R[:, 2, 1], R[:, 2, 2] = -st, ct * sf, ct * cf
+    _rotations_kernel(np.ascontiguousarray(angles, dtype=float), R)
     return R
 
 

@@ -18,12 +18,9 @@ from numba import njit
 import numpy as np
 from scipy.optimize import least_squares
 
-from .kinetostatics import (
-    evaluate_kernel,
-    first_degenerate_pulley,
-    KinetostaticModel,
-    solve_small_work,
-)
+from .dense_solve import solve_small_work
+from .kinetostatics import first_degenerate_pulley, KinetostaticModel
+from .model_kernel import evaluate_kernel_work, MODEL_WORK_SIZE
 # The shared base, re-exported: every public name stays importable from here.
 from .solver_base import (  # noqa: F401
     _finite, _finite_taut_plausible, _positive_and_finite, as_length_array, DEFAULT_ACCEPT_LOSS,
@@ -34,9 +31,14 @@ from .solver_base import (  # noqa: F401
 from .ufknn import UFKNN
 
 
+def newton_workspace_size(n: int) -> int:
+    """Scratch floats of :func:`_newton_core` for n = m + 6 unknowns."""
+    return 6 * n * n + 6 * n + MODEL_WORK_SIZE
+
+
 def newton_workspace(n: int) -> np.ndarray:
     """Scratch memory of :func:`_newton_core` for n = m + 6 unknowns."""
-    return np.empty(6 * n * n + 6 * n)
+    return np.empty(newton_workspace_size(n))
 
 
 @njit(cache=True)
@@ -64,11 +66,12 @@ def _newton_core(y0, lengths_hat, wrench_n, use_com, params, max_iterations, los
     y_new = work[o + 3 * n:o + 4 * n]
     grad = work[o + 4 * n:o + 5 * n]
     scaling = work[o + 5 * n:o + 6 * n]
+    mwork = work[o + 6 * n:o + 6 * n + MODEL_WORK_SIZE]
     y[:] = y0
     y_new[:] = y0
     step[:] = 0.0
     loss_new = np.inf
-    evaluate_kernel(y[:6], y[6:], lengths_hat, wrench_n, use_com, params, True, r, J)
+    evaluate_kernel_work(y[:6], y[6:], lengths_hat, wrench_n, use_com, params, True, r, J, mwork)
     loss = r @ r
     lam = damping
     it = 0
@@ -82,8 +85,8 @@ def _newton_core(y0, lengths_hat, wrench_n, use_com, params, max_iterations, los
         if ok and np.all(np.isfinite(step)):
             for k in range(n):
                 y_new[k] = y[k] + step[k]
-            evaluate_kernel(y_new[:6], y_new[6:], lengths_hat, wrench_n, use_com, params, True,
-                            r_new, J_new)
+            evaluate_kernel_work(y_new[:6], y_new[6:], lengths_hat, wrench_n, use_com, params,
+                                 True, r_new, J_new, mwork)
             loss_new = r_new @ r_new
             accepted = loss_new < loss
         if not accepted:
@@ -108,8 +111,8 @@ def _newton_core(y0, lengths_hat, wrench_n, use_com, params, max_iterations, los
                     continue
                 for k in range(n):
                     y_new[k] = y[k] + step[k]
-                evaluate_kernel(y_new[:6], y_new[6:], lengths_hat, wrench_n, use_com, params,
-                                True, r_new, J_new)
+                evaluate_kernel_work(y_new[:6], y_new[6:], lengths_hat, wrench_n, use_com, params,
+                                     True, r_new, J_new, mwork)
                 loss_new = r_new @ r_new
                 if loss_new < loss:
                     lam = max(lam / 10.0, 1e-12)
@@ -138,7 +141,7 @@ def _newton_kernel(y, lengths_hat, wrench_n, use_com, params, max_iterations, lo
     n = y.size
     out = np.empty(2 * n)
     it = _newton_core(y, lengths_hat, wrench_n, use_com, params, max_iterations, loss_tolerance,
-                      step_tolerance, damping, np.empty(6 * n * n + 6 * n), out)
+                      step_tolerance, damping, np.empty(6 * n * n + 6 * n + MODEL_WORK_SIZE), out)
     return out[:n].copy(), out[n:].copy(), it
 
 
@@ -236,7 +239,7 @@ class NewtonSolver(FusedSolver):
                  loss_tolerance: float = 1e-24, step_tolerance: float = 1e-13):
         n = model.num_unknowns
         packed = PackedArrays([(8,), (2, 6), (model.num_cables,), model.params.shape, (n,),
-                               (6 + newton_workspace(n).size,), (output_size(model.num_cables),)])
+                               (6 + newton_workspace_size(n),), (output_size(model.num_cables),)])
         self._blob = packed.blob
         self._kernel = _newton_message
         settings, consts, ea, params, self._y, _, out = packed.views

@@ -38,7 +38,9 @@ import math
 from numba import njit
 import numpy as np
 
-from .kinetostatics import evaluate_kernel, KinetostaticModel, solve_small_work
+from .dense_solve import solve_small_work
+from .kinetostatics import KinetostaticModel
+from .model_kernel import evaluate_kernel_work, MODEL_WORK_SIZE
 from .solver_base import (
     as_length_array,
     DEFAULT_ACCEPT_LOSS,
@@ -325,8 +327,8 @@ def _normalized_input(lengths_hat, wrench_in, x_ref, x_scale, xn):
 
 
 def _workspace_size(n: int, h: int) -> int:
-    """Scratch floats of the per-message kernels: 8 h-vectors, n x h, 4 n x n, 8 n, 6."""
-    return 8 * h + n * h + 4 * n * n + 8 * n + 6
+    """Scratch floats of the per-message kernels: 8 h-vectors, n x h, 4 n x n, 8 n, 6, model."""
+    return 8 * h + n * h + 4 * n * n + 8 * n + 6 + MODEL_WORK_SIZE
 
 
 # segments of the UFKNN's packed arrays
@@ -511,6 +513,7 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale
     g = work[o + 3 * n:o + 4 * n]
     e = work[o + 4 * n:o + 5 * n]
     JK_row = work[o + 5 * n:o + 6 * n]
+    mwork = work[o + 8 * n:o + 8 * n + MODEL_WORK_SIZE]
     y = out[:n]
     r = out[n:2 * n]
     xx1 = _normalized_input(lengths_hat, wrench_in, x_ref, x_scale, xn)
@@ -518,7 +521,7 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale
     _sigmoid_vector(z, sig, scratch)
     _output(V_in, sig, y_ref, S, y)
     WTc, Bc, Vc = WT_in, B_in, V_in            # the current weights
-    evaluate_kernel(y[:6], y[6:], lengths_hat, wrench_n, use_com, params, True, r, Jy)
+    evaluate_kernel_work(y[:6], y[6:], lengths_hat, wrench_n, use_com, params, True, r, Jy, mwork)
     loss = r @ r
     it = 0
     steps = 0
@@ -595,8 +598,8 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale
             _output(Vc, sig_new, y_ref, S, y_new)
             for k in range(n):
                 y_new[k] -= S[k] * e[k] * overlap
-            evaluate_kernel(y_new[:6], y_new[6:], lengths_hat, wrench_n, use_com, params, False,
-                            r_new, Jy)
+            evaluate_kernel_work(y_new[:6], y_new[6:], lengths_hat, wrench_n, use_com, params,
+                                 False, r_new, Jy, mwork)
             loss_new = r_new @ r_new
             if loss_new < loss:
                 accepted = True
@@ -633,7 +636,8 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale
         loss = loss_new
         if small or loss <= loss_threshold or it >= max_iterations:
             break
-        evaluate_kernel(y[:6], y[6:], lengths_hat, wrench_n, use_com, params, True, r, Jy)
+        evaluate_kernel_work(y[:6], y[6:], lengths_hat, wrench_n, use_com, params, True, r, Jy,
+                             mwork)
     return it, loss, lam, steps
 
 
@@ -658,6 +662,7 @@ def _sgd_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scal
     o += 4 * n * n
     xn = work[o:o + n]
     e = work[o + n:o + 2 * n]
+    mwork = work[o + 8 * n:o + 8 * n + MODEL_WORK_SIZE]
     y = out[:n]
     r = out[n:2 * n]
     _normalized_input(lengths_hat, wrench_in, x_ref, x_scale, xn)
@@ -666,7 +671,8 @@ def _sgd_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scal
         _hidden(WT, B, xn, sig)
         _sigmoid_vector(sig, sig, scratch)
         _output(V, sig, y_ref, S, y)
-        evaluate_kernel(y[:6], y[6:], lengths_hat, wrench_n, use_com, params, True, r, Jy)
+        evaluate_kernel_work(y[:6], y[6:], lengths_hat, wrench_n, use_com, params, True, r, Jy,
+                             mwork)
         loss = r @ r
         if loss <= loss_threshold or it >= max_iterations or not np.isfinite(loss):
             return it, loss

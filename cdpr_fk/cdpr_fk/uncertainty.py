@@ -44,7 +44,14 @@ import math
 from numba import njit
 import numpy as np
 
-from .kinetostatics import evaluate_kernel, KinetostaticModel
+from .dense_solve import eliminate
+from .kinetostatics import KinetostaticModel
+from .model_kernel import evaluate_kernel_work, MODEL_WORK_SIZE
+from .rotation import angular_velocity_map_into
+from .stiffness import tension_schur
+
+#: Scratch floats of the covariance kernel: E (9) and the model kernel's work.
+COVARIANCE_WORK_SIZE = 9 + MODEL_WORK_SIZE
 
 #: Names of the 6 pose-covariance coordinates, in order.
 POSE_COVARIANCE_AXES = ('x', 'y', 'z', 'rot_x', 'rot_y', 'rot_z')
@@ -52,104 +59,54 @@ POSE_COVARIANCE_AXES = ('x', 'y', 'z', 'rot_x', 'rot_y', 'rot_z')
 
 @njit(cache=True)
 def _covariance_kernel(pose, tensions, lengths_hat, wrench_n, use_com, params, noise_factor,
-                       res, J, M, A, pose_cov, tension_cov):
+                       res, J, M, A, work, pose_cov, tension_cov):
     """
     Fill ``pose_cov`` (6, 6) and ``tension_cov`` (m, m); False if F_y is singular.
 
     ``noise_factor`` B (n, k), n = m+6: Cov(dF) = B B^T. ``res`` (n,), ``J``
-    (n, n), ``M`` (n, n) and ``A`` (n, k) are work buffers. Solves F_y A = B
-    (the tensions eliminated through the diagonal tension block of the
-    length rows, then a 6x6 Gaussian elimination with partial pivoting and
-    k right-hand sides, no allocation), maps rows 3..5 of A from
-    roll-pitch-yaw to fixed-axis rotations by E, then forms A A^T.
+    (n, n), ``M`` (n, n), ``A`` (n, k) and ``work`` (:data:`COVARIANCE_WORK_SIZE`,)
+    are work buffers. Solves F_y A = B (the tensions eliminated through the
+    diagonal tension block of the length rows, then a 6x6 Gaussian elimination
+    with partial pivoting and k right-hand sides, no allocation), maps rows
+    3..5 of A from roll-pitch-yaw to fixed-axis rotations by E, then forms A A^T.
     """
     n = res.size
     k = noise_factor.shape[1]
     m = n - 6
     B = noise_factor
-    evaluate_kernel(pose, tensions, lengths_hat, wrench_n, use_com, params, True, res, J)
+    E = work[0:9].reshape((3, 3))
+    evaluate_kernel_work(pose, tensions, lengths_hat, wrench_n, use_com, params, True, res, J,
+                         work[9:])
     # F_y = [[Jls, D], [Jws, Jwt]]: length rows (m) have one tension entry each, the
-    # diagonal D (kinetostatics.evaluate_kernel). Eliminating the tensions leaves a 6x6
-    # system: S = Jws - Jwt D^-1 Jls, S X = B_w - Jwt D^-1 B_l (X: pose rows of A), then
-    # the tension rows D^-1 (B_l - Jls X). About half the work of the full (m+6) solve.
-    ok = True
-    invd = res                       # the residual values are not needed any more
-    for i in range(m):
-        d = J[i, 6 + i]
-        if not (abs(d) > 0.0 and abs(d) < math.inf):
-            ok = False
-            break
-        invd[i] = 1.0 / d
+    # diagonal D. Eliminating the tensions (stiffness.tension_schur) leaves a 6x6 system:
+    # S X = B_w - W B_l with W = Jwt D^-1 (X: pose rows of A), then the tension rows
+    # D^-1 (B_l - Jls X). About half the work of the full (m+6) solve.
+    invd = res[:m]                   # the residual values are not needed any more
+    S = M[0:6, 0:6]
+    W = M[0:6, 6:6 + m]
+    scale = tension_schur(J, m, invd, W, S)
+    ok = scale > 0.0 and scale < math.inf
     if ok:
-        for r in range(6):                            # W = Jwt D^-1 into M[0:6, 6:6+m]
-            for i in range(m):
-                M[r, 6 + i] = J[m + r, 6 + i] * invd[i]
-        scale = 0.0
         for r in range(6):
-            for c in range(6):
-                acc = J[m + r, c]
-                for i in range(m):
-                    acc -= M[r, 6 + i] * J[i, c]
-                M[r, c] = acc
-                if abs(acc) > scale:
-                    scale = abs(acc)
             for j in range(k):
                 acc = B[m + r, j]
                 for i in range(m):
-                    acc -= M[r, 6 + i] * B[i, j]
+                    acc -= W[r, i] * B[i, j]
                 A[r, j] = acc
-        if not (scale > 0.0 and scale < math.inf):
-            ok = False
+        ok = eliminate(S, A[0:6], 1e-13 * scale)
     if ok:
-        tiny = 1e-13 * scale
-        for col in range(6):
-            pivot = col
-            best = abs(M[col, col])
-            for row in range(col + 1, 6):
-                if abs(M[row, col]) > best:
-                    best = abs(M[row, col])
-                    pivot = row
-            if not (best > tiny and best < math.inf):   # also catches NaN
-                ok = False
-                break
-            if pivot != col:
-                for j in range(6):
-                    M[col, j], M[pivot, j] = M[pivot, j], M[col, j]
-                for j in range(k):
-                    A[col, j], A[pivot, j] = A[pivot, j], A[col, j]
-            inv = 1.0 / M[col, col]
-            for row in range(col + 1, 6):
-                factor = M[row, col] * inv
-                if factor != 0.0:
-                    for j in range(col, 6):
-                        M[row, j] -= factor * M[col, j]
-                    for j in range(k):
-                        A[row, j] -= factor * A[col, j]
-    if ok:
-        for row in range(5, -1, -1):
-            for c in range(row + 1, 6):
-                f = M[row, c]
-                if f != 0.0:
-                    for j in range(k):
-                        A[row, j] -= f * A[c, j]
-            inv = 1.0 / M[row, row]
-            for j in range(k):
-                A[row, j] *= inv
         for i in range(m):                            # tension rows
             for j in range(k):
                 acc = B[i, j]
                 for c in range(6):
                     acc -= J[i, c] * A[c, j]
                 A[6 + i, j] = acc * invd[i]
-        # omega = E rpy' (kinetostatics.angular_velocity_map), applied to rows 3..5
-        theta, psi = pose[4], pose[5]
-        ct, st = math.cos(theta), math.sin(theta)
-        cp, sp = math.cos(psi), math.sin(psi)
+        # omega = E rpy' (rotation.angular_velocity_map), applied to rows 3..5
+        angular_velocity_map_into(pose[3:6], E)
         for j in range(k):
             a0, a1, a2 = A[3, j], A[4, j], A[5, j]
-            A[3, j] = cp * ct * a0 - sp * a1
-            A[4, j] = sp * ct * a0 + cp * a1
-            A[5, j] = -st * a0 + a2
+            for row in range(3):
+                A[3 + row, j] = E[row, 0] * a0 + E[row, 1] * a1 + E[row, 2] * a2
         for i in range(6):
             for j in range(i, 6):
                 acc = 0.0
@@ -338,6 +295,7 @@ class CovarianceEstimator:
         self._J = np.empty((n, n))
         self._M = np.empty((n, n))
         self._A = np.empty((n, keep.size))
+        self._work = np.empty(COVARIANCE_WORK_SIZE)
         self._A_full = None if parameter_covariance is None else np.empty(self._full_factor.shape)
         self.pose_covariance = np.zeros((6, 6))
         self.tension_covariance = np.zeros((m, m))
@@ -369,7 +327,7 @@ class CovarianceEstimator:
                 np.asarray(parameter_jacobian, dtype=float) @ self.parameter_factor)
         return _covariance_kernel(pose, tensions, undeformed_lengths, wrench_n, use_com,
                                   self.model.params, factor, self._res, self._J, self._M, A,
-                                  self.pose_covariance, self.tension_covariance)
+                                  self._work, self.pose_covariance, self.tension_covariance)
 
     def uncertainty(self, pose, tensions, undeformed_lengths, wrench=None,
                     parameter_jacobian=None) -> Uncertainty:
