@@ -17,7 +17,7 @@ from numba.core.registry import CPUDispatcher
 import cdpr_fk
 from cdpr_fk import kinetostatics, parameters, solver_base, solvers, ufknn, uncertainty
 from cdpr_fk.kinetostatics import KinetostaticModel
-from cdpr_fk.nodes.fk_node import FkProcessor
+from cdpr_fk.nodes.fk_processor import FkProcessor
 from cdpr_fk.robot import load_robot, packaged_robot_path
 from sensor_msgs.msg import JointState
 
@@ -46,8 +46,8 @@ for k in range(3):
 processor.diagnostic_status()
 frozen = la.copy()
 frozen.setflags(write=False)     # e.g. computed from a robot's read-only arrays
-processor.solver.solve_into(frozen, None)
-processor.solver.solve(frozen)
+processor.estimator.solver.solve_into(frozen, None)
+processor.estimator.solver.solve(frozen)
 after = compiled()
 new = sorted(k for k in after if after[k] != before.get(k, 0))
 print(' '.join(new))
