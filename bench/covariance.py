@@ -2,15 +2,16 @@
 """
 Measure what the covariance adds per message in-process, against the solve itself.
 
-fk_node's message handling (:class:`cdpr_fk.nodes.fk_node.FkProcessor`,
+fk_node's message handling (:class:`cdpr_fk.nodes.fk_processor.FkProcessor`,
 no ROS spinning) is fed the dense simulated spiral of each packaged robot
 (at 1 kHz and 0.25 m/s, warm-started solver). Per message, in the same run:
 the solve time (the solver's own ``solve_time``), the covariance step
-(``FkProcessor._update_covariance``: Jacobian at the solution, F_y^-1 F_x,
-the 6x6 and m x m products, fixed-axis mapping and the copy into the
-PoseWithCovarianceStamped), and the whole ``handle_joint_state``. Then the
-same messages once more with the covariance switched off
-(``processor.covariance = None``) for the total without it.
+(``StaticEstimator._update_covariance``: Jacobian at the solution, F_y^-1 F_x,
+the 6x6 and m x m products and the fixed-axis mapping; the processor then
+copies it into the PoseWithCovarianceStamped), and the whole
+``handle_joint_state``. Then the same messages once more with the covariance
+switched off (``processor.want_covariance = False``, as fk_node does while
+nobody subscribes) for the total without it.
 
 Writes bench/results/covariance.{json,md}. Run:
 ``.venv/bin/python bench/covariance.py`` (options: ``--messages``,
@@ -59,14 +60,15 @@ def _percentiles(values_s) -> dict:
 def run(robot_name: str, solver: str, count: int) -> dict:
     """Return the per-message timings of one robot and solver."""
     from cdpr_fk.kinetostatics import KinetostaticModel
-    from cdpr_fk.nodes.fk_node import FkProcessor
+    from cdpr_fk.nodes.fk_processor import FkProcessor
     from cdpr_fk.robot import load_robot, packaged_robot_path
 
     robot = load_robot(packaged_robot_path(robot_name))
     model = KinetostaticModel(robot)
     msgs = _messages(robot, model, count)
     proc = FkProcessor(robot, solver=solver)
-    inner = proc._update_covariance
+    est = proc.estimator
+    inner = est._update_covariance
     cov_times = []
 
     def timed(*args):
@@ -74,7 +76,7 @@ def run(robot_name: str, solver: str, count: int) -> dict:
         inner(*args)
         cov_times.append(time.perf_counter() - t0)
 
-    proc._update_covariance = timed
+    est._update_covariance = timed
     # first message: the cold start (not timed); then the warm-started path
     proc.handle_joint_state(msgs[0])
     solve, total = [], []
@@ -84,12 +86,12 @@ def run(robot_name: str, solver: str, count: int) -> dict:
         total.append(time.perf_counter() - t0)
         if out is None:
             raise RuntimeError(f'{robot_name}/{solver}: a message published no pose')
-        solve.append(proc.last_result.solve_time)
+        solve.append(est.last_result.solve_time)
     cov_times = cov_times[1:]
-    assert proc.covariance_failed == 0 and proc.covariances_out == len(msgs)
+    assert est.covariance_failed == 0 and est.covariances_out == len(msgs)
     # the same messages without the covariance, the solver re-seeded alike
     proc2 = FkProcessor(robot, solver=solver)
-    proc2.covariance = None
+    proc2.want_covariance = False
     proc2.handle_joint_state(msgs[0])
     total_off = []
     for msg in msgs[1:]:
@@ -153,9 +155,9 @@ def main(argv=None) -> int:
             f"{r['covariance']['p50_us']:.1f} / {r['covariance']['p99_us']:.1f} | "
             f"{r['handle_with_covariance']['p50_us']:.1f} / "
             f"{r['handle_without_covariance']['p50_us']:.1f} |")
-    lines += ['', 'The covariance step is FkProcessor._update_covariance: the Jacobian at the '
-              'solution, F_y^-1 F_x, the products, the fixed-axis mapping and the copy into the '
-              'message (publishing is not included; see node_rate.md for the node at 1 kHz).']
+    lines += ['', 'The covariance step is StaticEstimator._update_covariance: the Jacobian at the '
+              'solution, F_y^-1 F_x, the products and the fixed-axis mapping (the copy into the '
+              'message is in the whole-message figures; publishing is not included; see node_rate.md for the node at 1 kHz).']
     (out / 'covariance.md').write_text('\n'.join(lines) + '\n')
     print('\n'.join(lines))
     return 0

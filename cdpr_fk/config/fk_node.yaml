@@ -48,9 +48,10 @@
     # start is re-seeded by a cold start (count). Default 5.
     cold_start_after_failures: 5
 
-    # Reliability of the joint_states subscription: "reliable" (default; what
-    # replay_node publishes, nothing dropped at 1 kHz) or "best_effort" (needed
-    # for drivers publishing with SensorDataQoS).
+    # Reliability of the sensor subscriptions (joint_states, imu,
+    # measured_tensions): "reliable" (default; what replay_node publishes,
+    # nothing dropped at 1 kHz) or "best_effort" (needed for drivers
+    # publishing with SensorDataQoS).
     input_reliability: reliable
 
     # Spin loop: "lean" (default; joint_states and gravity_wrench are taken
@@ -59,6 +60,17 @@
     # latency tail at 1 kHz than rclpy.spin) or "rclpy" (rclpy.spin, the
     # general executor; use it if an rclpy release changes the wait-set API).
     executor: lean
+
+    # Estimator: "static" (each message a static equilibrium), "rigid_body"
+    # (pose and twist over time; needs platform.inertia in the robot file) or
+    # "auto" (rigid_body when it is available and the robot file has
+    # platform.inertia, else static). Read at start only. Default auto.
+    dynamics:
+      model: auto
+
+    # Configure and activate the (lifecycle) node at start (bool). false = start
+    # unconfigured and wait for ~/change_state (configure, activate). Default true.
+    autostart: true
 
     # --- Visualization (RViz, Foxglove; see docs/visualization.md) ---------------
     # Rate of the cable_markers MarkerArray (ns "cables": one LINE_LIST C_1, B_1,
@@ -91,3 +103,18 @@
       # Add the model-parameter covariance of a calibrated robot file (true/false).
       # Without one in the robot file this only logs that it is absent. Default false.
       include_model_parameters: false
+
+    # Fusion of the optional inputs imu and measured_tensions (docs/fk_node.md).
+    # The standard deviations apply where a message carries no covariance.
+    fusion:
+      # Of a load-cell reading on measured_tensions (N). Default 1.0.
+      tension_std: 1.0
+      # Of the roll and pitch an IMU or inclinometer gives (rad). Default 1.0e-3.
+      tilt_std: 1.0e-3
+      # Of each specific-force component of the IMU (m/s^2). Default 0.05.
+      accel_std: 0.05
+      # Of each angular-rate component of the IMU (rad/s). Default 5.0e-3.
+      gyro_std: 5.0e-3
+      # A sample more than this from the joint_states stamp being solved is not
+      # used (counted stale) (s). Default 0.2.
+      max_age: 0.2

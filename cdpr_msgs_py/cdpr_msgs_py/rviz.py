@@ -1,5 +1,5 @@
 """
-Messages for RViz and Foxglove: cable markers, the platform TF, initialpose.
+Messages for RViz and Foxglove: cable markers and the platform TF.
 
 Pure functions of numpy arrays (no node, no model): fk_node calls them from
 its visualization timer, the tests call them directly.
@@ -13,14 +13,12 @@ cable's tension (:func:`tension_colors`); and ns ``platform``, id 0, a
 """
 from __future__ import annotations
 
-import math
-
 from geometry_msgs.msg import Point, TransformStamped
 import numpy as np
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from .conversions import quaternion_to_rpy, rpy_to_matrix, rpy_to_quaternion
+from .conversions import rpy_to_matrix, rpy_to_quaternion
 
 #: Marker namespaces and ids (stable: each publication replaces the last).
 CABLES_NS = 'cables'
@@ -177,18 +175,3 @@ def pose_to_transform(pose, stamp, parent_frame: str, child_frame: str,
     r = msg.transform.rotation
     r.x, r.y, r.z, r.w = rpy_to_quaternion(float(pose[3]), float(pose[4]), float(pose[5]))
     return msg
-
-
-def pose_with_covariance_to_array(msg) -> np.ndarray:
-    """
-    Return [x, y, z, roll, pitch, yaw] (m, rad) of a PoseWithCovarianceStamped.
-
-    The covariance is ignored. Entries are NaN when the position is not
-    finite or the quaternion is zero or not finite (the caller rejects it).
-    """
-    p, o = msg.pose.pose.position, msg.pose.pose.orientation
-    rpy = quaternion_to_rpy(o.x, o.y, o.z, o.w)
-    pose = np.array([p.x, p.y, p.z, *rpy], dtype=float)
-    if not all(math.isfinite(v) for v in pose):
-        pose[:] = math.nan
-    return pose

@@ -1,5 +1,5 @@
 """
-cdpr_msgs_py.rviz: cable markers, the platform transform and initialpose.
+cdpr_msgs_py.rviz: cable markers and the platform transform (and initialpose reading).
 
 Geometry is checked against the model's inverse kinematics and scipy's
 rotations (not our quaternion code); messages against rclpy's serializer.
@@ -112,16 +112,18 @@ def test_pose_to_transform_maps_platform_points_to_the_base_frame(model):
     assert out is tf and tf.transform.rotation.w == 1.0 and cv.stamp_to_ns(tf.header.stamp) == 7
 
 
-def test_pose_with_covariance_to_array_round_trip_and_bad_quaternion():
+def test_initialpose_reads_through_conversions_round_trip_and_bad_quaternion():
+    """RViz's initialpose is read by conversions.pose_with_covariance_to_arrays (the one
+    reader); a zero quaternion or a non-finite position gives a non-finite pose."""
     pose = np.array([0.1, -0.2, 2.3, 0.3, -0.4, 3.0])
     msg = PoseWithCovarianceStamped()
     q = _scipy_rotation(pose).as_quat()
     msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = pose[:3]
     o = msg.pose.pose.orientation
     o.x, o.y, o.z, o.w = (2.0 * v for v in q)     # not normalized: RViz's are, others may not be
-    np.testing.assert_allclose(rviz.pose_with_covariance_to_array(msg), pose, atol=1e-12)
+    np.testing.assert_allclose(cv.pose_with_covariance_to_arrays(msg)[0], pose, atol=1e-12)
     o.x = o.y = o.z = o.w = 0.0
-    assert np.isnan(rviz.pose_with_covariance_to_array(msg)).all()
+    assert np.isnan(cv.pose_with_covariance_to_arrays(msg)[0][3:]).all()
     o.w = 1.0
     msg.pose.pose.position.z = math.inf
-    assert np.isnan(rviz.pose_with_covariance_to_array(msg)).all()
+    assert not np.isfinite(cv.pose_with_covariance_to_arrays(msg)[0]).all()

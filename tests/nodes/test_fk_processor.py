@@ -9,7 +9,8 @@ from hypothesis import strategies as st
 from sensor_msgs.msg import JointState
 
 from cdpr_fk.kinetostatics import KinetostaticModel
-from cdpr_fk.nodes.fk_node import ConfigError, FkProcessor, solver_kwargs
+from cdpr_fk.nodes.fk_processor import ConfigError, FkProcessor
+from cdpr_fk.static_estimator import solver_kwargs
 from cdpr_fk.robot import load_robot, packaged_robot_path
 from cdpr_fk.simulation import simulate_path, spiral_path
 from cdpr_msgs_py import conversions as cv
@@ -45,11 +46,11 @@ def test_warm_started_path_and_state_restored_after_failure():
         out = p.handle_joint_state(js(ROBOT.joint_names, GOOD[k], k))
         assert out is not None
         assert np.abs(cv.pose_stamped_to_array(out[0])[:3] - PATH.poses[k, :3]).max() < 1e-5
-    state = p.solver.get_state()
+    state = p.estimator.solver.get_state()
     assert p.handle_joint_state(js(ROBOT.joint_names, GOOD[5] * 3.0, 5)) is None   # all slack
-    after = p.solver.get_state()
+    after = p.estimator.solver.get_state()
     assert all(np.array_equal(a, b) for a, b in zip(state, after)), 'warm start poisoned'
-    assert sum(p.failed.values()) == 1
+    assert sum(p.estimator.failed.values()) == 1
     out = p.handle_joint_state(js(ROBOT.joint_names, GOOD[5], 6))
     assert out is not None and p.messages_out == 6
 
@@ -57,17 +58,17 @@ def test_warm_started_path_and_state_restored_after_failure():
 def test_reseeds_by_cold_start_after_repeated_failures():
     p = FkProcessor(ROBOT, solver='newton', cold_start_after_failures=2)
     assert p.handle_joint_state(js(ROBOT.joint_names, GOOD[0])) is not None
-    assert p.cold_starts == 1
+    assert p.estimator.cold_starts == 1
     for _ in range(2):
         assert p.handle_joint_state(js(ROBOT.joint_names, GOOD[1] * 3.0)) is None
-    assert p.cold_starts == 2
+    assert p.estimator.cold_starts == 2
     assert p.handle_joint_state(js(ROBOT.joint_names, GOOD[9])) is not None
 
 
 def test_initial_pose_used_and_validated():
     p = FkProcessor(ROBOT, solver='newton', initial_pose=PATH.poses[0])
     assert p.handle_joint_state(js(ROBOT.joint_names, GOOD[0])) is not None
-    assert p.cold_starts == 0
+    assert p.estimator.cold_starts == 0
     with pytest.raises(ConfigError):
         FkProcessor(ROBOT, initial_pose=[1.0, 2.0])
     with pytest.raises(ConfigError):
@@ -78,8 +79,8 @@ def test_solver_kwargs_only_for_ufknn():
     s = {'hidden_nodes': 20, 'optimizer': 'lm', 'learning_rate': 1e-4, 'max_iterations': 30}
     assert solver_kwargs('newton', s) == {}
     assert solver_kwargs('ufknn', s) == s
-    p = FkProcessor(ROBOT, solver='ufknn', solver_settings=s)
-    assert p.solver.hidden_nodes == 20 and p.solver.max_iterations == 30
+    p = FkProcessor(ROBOT, solver='ufknn', ufknn_hidden_nodes=20, ufknn_max_iterations=30)
+    assert p.estimator.solver.hidden_nodes == 20 and p.estimator.solver.max_iterations == 30
 
 
 def test_diagnostics_content():

@@ -12,7 +12,7 @@ import pytest
 from sensor_msgs.msg import JointState
 
 from cdpr_fk import solvers
-from cdpr_fk.nodes.fk_node import FkProcessor
+from cdpr_fk.nodes.fk_processor import FkProcessor
 from cdpr_fk.robot import load_robot, packaged_robot_path
 
 POSE = np.array([0.3, -0.2, 1.2, 0.0, 0.0, 0.0])
@@ -46,7 +46,7 @@ def test_initialpose_that_does_not_converge_falls_back_to_a_cold_start(setup):
     assert _status(proc)['pending seed'] == 'initialpose'
     out = proc.handle_joint_state(message())
     assert _z(out) == pytest.approx(1.1987, abs=1e-3)
-    assert proc.cold_starts == 2 and proc.initial_poses_used == 0
+    assert proc.estimator.cold_starts == 2 and proc.estimator.initial_poses_used == 0
     assert any(key == 'initialpose' and 'did not converge' in text for _, key, text in logs)
     assert _status(proc)['pending seed'] == 'none'
 
@@ -56,9 +56,9 @@ def test_reset_stays_pending_until_a_cold_start_succeeds(setup):
     proc.request_cold_start()
     assert proc.handle_joint_state(message(3.0)) is None, 'no taut equilibrium: no pose'
     assert _status(proc)['pending seed'] == 'cold start'
-    starts = proc.cold_starts
+    starts = proc.estimator.cold_starts
     assert _z(proc.handle_joint_state(message())) == pytest.approx(1.1987, abs=1e-3)
-    assert proc.cold_starts == starts + 1 and _status(proc)['pending seed'] == 'none'
+    assert proc.estimator.cold_starts == starts + 1 and _status(proc)['pending seed'] == 'none'
     assert _status(proc)['resets'] == '1'
 
 

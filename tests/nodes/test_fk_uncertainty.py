@@ -15,7 +15,7 @@ from sensor_msgs.msg import JointState
 from harness import REPO_ROOT, ros_client, ros_environment, start_node, stop_node, wait_for
 
 from cdpr_fk.kinetostatics import KinetostaticModel
-from cdpr_fk.nodes.fk_node import ConfigError, FkProcessor
+from cdpr_fk.nodes.fk_processor import ConfigError, FkProcessor
 from cdpr_fk.robot import load_robot, packaged_robot_path
 from cdpr_fk.simulation import simulate_path, spiral_path
 from cdpr_fk.uncertainty import solution_uncertainty
@@ -51,14 +51,14 @@ def test_processor_covariance_is_the_cores_at_the_published_solution():
         assert msg.header.stamp == out[0].header.stamp and msg.header.frame_id == ROBOT.base_frame
         pose, cov = cv.pose_with_covariance_to_arrays(msg)
         np.testing.assert_array_equal(pose, cv.pose_stamped_to_array(out[0]))
-        res = p.last_result
+        res = p.estimator.last_result
         want = solution_uncertainty(MODEL, res.pose, res.tensions, PATH.undeformed_lengths[k],
                                     None, per_cable, [0.2, 0.02])
         np.testing.assert_allclose(cov, want.pose_covariance, rtol=1e-9, atol=1e-24)
-    assert p.covariances_out == len(PATH) and p.covariance_failed == 0
+    assert p.estimator.covariances_out == len(PATH) and p.estimator.covariance_failed == 0
     # a rejected message publishes nothing (and does not touch the count)
     assert p.handle_joint_state(js([np.nan] * 4, 5000)) is None
-    assert p.covariances_out == len(PATH)
+    assert p.estimator.covariances_out == len(PATH)
     keys = {kv.key: kv.value for kv in p.diagnostic_status().values}
     assert keys['covariances out'] == str(len(PATH))
     for name in ROBOT.cable_names:
@@ -83,7 +83,7 @@ def test_processor_parameter_term_hook():
                             parameter_jacobian=jacobian)
     out = p.handle_joint_state(js(positions(2), 1))
     assert out is not None and p.covariance_ok and calls
-    res = p.last_result
+    res = p.estimator.last_result
     want = solution_uncertainty(MODEL, res.pose, res.tensions, PATH.undeformed_lengths[2], None,
                                 1e-4, [0.0, 0.0])
     _, cov = cv.pose_with_covariance_to_arrays(p.pose_cov_msg)

@@ -6,7 +6,7 @@ import yaml
 
 from harness import REPO_ROOT
 
-from cdpr_fk.nodes import fk_node
+from cdpr_fk.nodes import fk_config
 
 PKG = REPO_ROOT / 'cdpr_fk'
 
@@ -77,12 +77,14 @@ def _params(name):
 
 def test_fk_node_yaml_matches_declared_parameters_and_defaults():
     flat = _params('fk_node.yaml')
-    extra = {**fk_node.VISUALIZATION_PARAMETERS, **fk_node.UNCERTAINTY_PARAMETERS}
-    declared = set(fk_node.PARAMETERS) | set(extra) | {'initial_pose'}
-    assert set(flat) == declared
-    for name, (default, _) in {**fk_node.PARAMETERS, **extra}.items():
+    assert set(flat) == {spec.name for spec in fk_config.PARAMETER_SPECS}
+    defaults = fk_config.FkConfig().as_values()
+    for name, default in defaults.items():
         assert flat[name] == default, name
     assert flat['initial_pose'] == []
+    # the file is what the node reads: through the params-file reader, the defaults
+    values = fk_config.read_params_file(PKG / 'config' / 'fk_node.yaml')
+    assert fk_config.FkConfig.from_values(values) == fk_config.FkConfig()
     text = (PKG / 'config' / 'fk_node.yaml').read_text()
     assert text.count('#') > 2 * len(flat), 'every parameter is documented'
 
