@@ -162,6 +162,35 @@ def pulley_states(d, params, out):
 
 
 @njit(cache=True)
+def cable_state_into(p, R, params, i, rb, u, nv):
+    """
+    Geometry of cable ``i`` at the pose (p, R), written into the caller's (3,) arrays.
+
+    ``p`` (3,): position of P, base frame, m; ``R`` (3, 3): platform to base;
+    ``params``: :attr:`KinetostaticModel.params`. Writes R b_i (base frame)
+    into ``rb``, the unit u_i (from the leave point C_i toward B_i) into
+    ``u`` and the pulley-plane normal n_i into ``nv`` (zero for a straight
+    cable). Returns (degenerate, L_i, free length lf_i, kappa_i): the length
+    L_i = rho beta + lf (pulley arc included; |B_i - A_i| for a straight
+    cable, then lf = L and kappa = 0). dL_i/dB_i = u_i and
+    du_i/dB_i = (I - u u^T - kappa n n^T) / lf, for both kinds
+    (:func:`_pulley_core`). For kernels outside this module (dynamics) that
+    need one cable at a time; no allocation.
+    """
+    for k in range(3):
+        rb[k] = R[k, 0] * params[i, 3] + R[k, 1] * params[i, 4] + R[k, 2] * params[i, 5]
+        u[k] = p[k] + rb[k] - params[i, k]
+    rho = params[i, 8]
+    if rho > 0.0:
+        return _pulley_geometry(u, params[i, 9:12], params[i, 12:15], rho, u, nv)
+    length = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+    for k in range(3):
+        u[k] /= length
+        nv[k] = 0.0
+    return False, length, length, 0.0
+
+
+@njit(cache=True)
 def first_degenerate_pulley(pose, params):
     """
     1-based index of the first cable whose pulley geometry is degenerate at ``pose``, 0 if none.
