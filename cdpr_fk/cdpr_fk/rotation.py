@@ -10,7 +10,9 @@ return new arrays for everything else.
 
 The angular velocity (base frame) of ``R(angles(t))`` is
 ``omega = E(angles) angles'``, with
-``omega = psi' e_z + theta' Rz(psi) e_y + phi' Rz(psi) Ry(theta) e_x``.
+``omega = psi' e_z + theta' Rz(psi) e_y + phi' Rz(psi) Ry(theta) e_x``; its
+inverse (the angle rates of a twist, for integrating a rigid body) is
+:func:`euler_rates_into`.
 """
 from __future__ import annotations
 
@@ -94,6 +96,45 @@ def angular_velocity_map_into(angles, E):
     E[2, 0] = -st
     E[2, 1] = 0.0
     E[2, 2] = 1.0
+
+
+@njit(cache=True)
+def euler_rates_into(angles, omega, rates, E_inv, d_rates):
+    """
+    Angle rates of an angular velocity: [phi', theta', psi'] = E^-1 omega, and their derivatives.
+
+    ``omega`` (3,) base frame, rad/s. Writes ``rates`` (3,), ``E_inv`` (3, 3)
+    and ``d_rates`` (3, 3) = d(E^-1 omega) / d[phi, theta, psi] at fixed
+    omega (column k = d/d angle k). Singular at cos(theta) = 0, where the
+    angles themselves are (a platform pitched by 90 deg).
+    """
+    ct, st = math.cos(angles[1]), math.sin(angles[1])
+    cp, sp = math.cos(angles[2]), math.sin(angles[2])
+    inv_ct = 1.0 / ct
+    tt = st * inv_ct
+    w_c = cp * omega[0] + sp * omega[1]     # omega along Rz(psi) e_x
+    w_s = -sp * omega[0] + cp * omega[1]    # omega along Rz(psi) e_y (= theta')
+    E_inv[0, 0] = cp * inv_ct
+    E_inv[0, 1] = sp * inv_ct
+    E_inv[0, 2] = 0.0
+    E_inv[1, 0] = -sp
+    E_inv[1, 1] = cp
+    E_inv[1, 2] = 0.0
+    E_inv[2, 0] = tt * cp
+    E_inv[2, 1] = tt * sp
+    E_inv[2, 2] = 1.0
+    rates[0] = w_c * inv_ct
+    rates[1] = w_s
+    rates[2] = omega[2] + tt * w_c
+    d_rates[0, 0] = 0.0
+    d_rates[1, 0] = 0.0
+    d_rates[2, 0] = 0.0
+    d_rates[0, 1] = w_c * tt * inv_ct
+    d_rates[1, 1] = 0.0
+    d_rates[2, 1] = w_c * inv_ct * inv_ct
+    d_rates[0, 2] = w_s * inv_ct
+    d_rates[1, 2] = -w_c
+    d_rates[2, 2] = tt * w_s
 
 
 def rotation_matrix(angles) -> np.ndarray:
