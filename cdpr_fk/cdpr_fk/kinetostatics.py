@@ -34,8 +34,8 @@ import numpy as np
 from .dense_solve import solve_small, solve_small_work  # noqa: F401
 from .model_kernel import evaluate_kernel
 from .pulleys import (  # noqa: F401
-    _pulley_core, _pulley_geometry, _swivel_frames, first_degenerate_pulley, PULLEY_AXIS_EPS,
-    pulley_states)
+    _pulley_core, _pulley_geometry, _swivel_frames, cable_state_into, first_degenerate_pulley,
+    PULLEY_AXIS_EPS, pulley_states)
 from .robot import Robot
 from .rotation import angular_velocity_map, rotation_and_derivatives, rotation_matrix  # noqa: F401
 
