@@ -479,4 +479,10 @@ def warm_up(model: KinetostaticModel | None = None) -> float:
     _batch_kernel(pose[None].copy(), tensions[None].copy(), lengths[None].copy(),
                   wrench_n[None].copy(), use_com, model.params, np.empty((1, n)),
                   np.empty((1, n, n)))
+    # the sensor models (fk_node's imu checks, fusion) and the rigid-body kernels
+    from . import dynamics, sensors
+    sensors.up_in_imu(pose[3:6], np.eye(3))
+    sensors.up_in_imu_jacobian(pose[3:6], np.eye(3))
+    sensors.tilt_angles(np.array([0.0, 0.0, 9.81]))
+    dynamics.warm_up()
     return time.perf_counter() - started
