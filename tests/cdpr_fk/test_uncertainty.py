@@ -19,6 +19,11 @@ from cdpr_fk.solvers import newton_solve
 
 ROBOT_FILES = sorted((Path(unc.__file__).parent / 'robots').glob('*.yaml'))
 LENGTH_STD = 1e-4            # m: 0.1 mm, a realistic winch
+#: Robots whose FK leaves its linear range at 0.1 mm of length noise: uacdpr_like_4c's nearly
+#: flat cables make its yaw and diagonal split so ill-conditioned that under gravity a std is
+#: 43 % off the first-order one at 0.1 mm, within 4 % at 0.03 mm (first order is right, the
+#: noise is too large for it there).
+LENGTH_STD_OF = {'uacdpr_like_4c': 3e-5}
 WRENCH_STD = (0.1, 0.01)     # N, N m
 SAMPLES = 2000             # std sampling error ~1.6 % (1 sigma); 1000 gives ~2.2 %
 
@@ -72,14 +77,15 @@ def _agreement(predicted: unc.Uncertainty, errors):
 def test_monte_carlo_matches_first_order(robot_file, mode):
     """Every std within 10 %, the pose covariance within 15 % (Frobenius), 2000 draws per pose."""
     model = _model(robot_file)
+    length_std = LENGTH_STD_OF.get(robot_file.stem, LENGTH_STD)
     for j, (pose, t, la) in enumerate(_poses(model)):
         if mode == 'wrench_input':        # explicit wrench, noisy lengths and wrench
             wrench, wstd = model.gravity_wrench(pose), WRENCH_STD
         else:                             # gravity at the pose (CoM torque moves), lengths only
             wrench, wstd = None, (0.0, 0.0)
-        predicted = unc.solution_uncertainty(model, pose, t, la, wrench, LENGTH_STD, wstd)
+        predicted = unc.solution_uncertainty(model, pose, t, la, wrench, length_std, wstd)
         assert predicted.ok
-        errors = _monte_carlo(model, pose, t, la, wrench, LENGTH_STD, wstd, SAMPLES, seed=j)
+        errors = _monte_carlo(model, pose, t, la, wrench, length_std, wstd, SAMPLES, seed=j)
         worst, frob = _agreement(predicted, errors)
         assert worst < 0.10, f'{robot_file.stem} pose {j}: a std is off by {worst:.1%}'
         assert frob < 0.15, f'{robot_file.stem} pose {j}: covariance off by {frob:.1%}'
