@@ -66,3 +66,8 @@ clean-ws:
 .PHONY: lint
 lint: venv
 	$(PY) tools/lint_fix.py
+
+# Issue 16's "before": fk_node's static FK on the UNIBO-like robot's recordings (nominal file).
+.PHONY: uacdpr-before
+uacdpr-before: kernels
+	$(PY) bench/uacdpr_before.py
