@@ -81,7 +81,7 @@ def true_tensions(model, pose) -> np.ndarray:
 def run_recording(robot, bag_path: Path, cold_scan: bool = True) -> dict:
     """Replay one recording through fk_node's processor; return the figures (a dict)."""
     from cdpr_fk.kinetostatics import KinetostaticModel
-    from cdpr_fk.nodes.fk_node import FkProcessor
+    from cdpr_fk.nodes.fk_processor import FkProcessor
     from cdpr_fk.solvers import cold_start
     from cdpr_msgs_py import bags, topics
     from cdpr_msgs_py import conversions as conv
