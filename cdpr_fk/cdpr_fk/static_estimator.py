@@ -198,16 +198,26 @@ class StaticEstimator:
         self._seed_request = np.array(pose, dtype=float).reshape(6)
 
     def configure(self, config) -> None:
-        """Apply the live parameters (uncertainty.*, cold_start_after_failures, fusion.*)."""
+        """
+        Apply the live parameters (uncertainty.*, cold_start_after_failures, fusion.*).
+
+        All or nothing: a refused value (ConfigError naming it) changes nothing.
+        """
+        key = (config.uncertainty_length_std, config.uncertainty_wrench_std,
+               config.uncertainty_include_model_parameters)
+        if key != self._uncertainty_key:
+            saved = (self.covariance, getattr(self, '_parameter_jacobian', None))
+            try:
+                self._configure_uncertainty_from(config)
+            except ConfigError:
+                self.covariance, self._parameter_jacobian = saved
+                self._parameter_jacobian_value = None
+                raise
+            self._uncertainty_key = key
         self.cold_start_after_failures = max(1, int(config.cold_start_after_failures))
         self.fusion = {'tension_std': config.fusion_tension_std,
                        'tilt_std': config.fusion_tilt_std, 'accel_std': config.fusion_accel_std,
                        'gyro_std': config.fusion_gyro_std, 'max_age': config.fusion_max_age}
-        key = (config.uncertainty_length_std, config.uncertainty_wrench_std,
-               config.uncertainty_include_model_parameters)
-        if key != self._uncertainty_key:
-            self._configure_uncertainty_from(config)
-            self._uncertainty_key = key
 
     def warm_up(self) -> float:
         """Compile or load every kernel of the solve path (cdpr_fk.solvers.warm_up)."""

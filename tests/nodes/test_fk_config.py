@@ -70,7 +70,7 @@ def test_values_are_coerced_and_round_trip():
     assert c.with_values({'fusion.max_age': 1.5}).fusion_max_age == 1.5
     with pytest.raises(ConfigError, match='parameter fusion.maxage: not an fk_node parameter'):
         c.with_values({'fusion.maxage': 1.0})
-    with pytest.raises(ConfigError, match=r'initial_pose: expected 6 numbers'):
+    with pytest.raises(ConfigError, match=r'initial_pose: expected 0 or 6 values'):
         FkConfig.from_values({'initial_pose': [1.0, 2.0]})
     assert FkConfig().solver_settings() == {'hidden_nodes': 160, 'optimizer': 'lm',
                                             'learning_rate': 1e-4}
@@ -112,3 +112,16 @@ def test_packaged_params_file_gives_the_defaults():
     values = read_params_file(REPO_ROOT / 'cdpr_fk' / 'config' / 'fk_node.yaml')
     assert set(values) == set(fk_config.SPECS_BY_NAME)
     assert FkConfig.from_values(values) == FkConfig()
+
+
+def test_docs_parameter_table_is_the_spec_table():
+    """docs/fk_node.md holds the table generated from PARAMETER_SPECS, unchanged."""
+    from harness import REPO_ROOT
+    text = (REPO_ROOT / 'docs' / 'fk_node.md').read_text()
+    begin = text.index('<!-- BEGIN parameters (python -m cdpr_fk.nodes.fk_config) -->\n')
+    end = text.index('<!-- END parameters -->')
+    table = text[begin:end].split('\n', 1)[1]
+    assert table == fk_config.parameters_markdown(), (
+        'docs/fk_node.md is out of date: paste `python -m cdpr_fk.nodes.fk_config` into it')
+    for spec in PARAMETER_SPECS:
+        assert f'| `{spec.name}` |' in table

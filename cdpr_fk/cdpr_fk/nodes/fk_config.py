@@ -145,11 +145,6 @@ def _coerce(spec: ParameterSpec, value: Any) -> Any:
     return value
 
 
-def _initial_pose_reason(value) -> str:
-    return '' if len(value) in (0, 6) else (
-        f'expected 6 numbers [x, y, z, roll, pitch, yaw] (m, rad) or [], got {list(value)}')
-
-
 def _p(name, default, kind, unit, description, **kw):
     """Return a dataclass field that carries its ParameterSpec."""
     spec = ParameterSpec(name, default, kind, unit, description, **kw)
@@ -192,8 +187,7 @@ class FkConfig:
     initial_pose: tuple = _p(
         'initial_pose', (), DOUBLE_ARRAY, 'm, rad',
         'Pose [x, y, z, roll, pitch, yaw] the first message is solved from; empty = cold '
-        'start (the node finds the stable equilibrium itself)', check=_initial_pose_reason,
-        read_only=True)
+        'start (the node finds the stable equilibrium itself)', sizes=(0, 6), read_only=True)
     input_reliability: str = _p('input_reliability', 'reliable', STRING, 'name',
                                 'Reliability of the joint_states, imu and measured_tensions '
                                 'subscriptions (best_effort for SensorDataQoS drivers)',
@@ -259,8 +253,9 @@ class FkConfig:
         'carries no covariance', low=0.0, high=1e3, low_open=True)
     fusion_max_age: float = _p(
         'fusion.max_age', 0.2, DOUBLE, 's',
-        'An imu or measured_tensions sample older than this, relative to the joint_states '
-        'stamp being solved, is not used (counted stale)', low=0.0, high=1e6, low_open=True)
+        'An imu or measured_tensions sample further than this from the stamp of the '
+        'joint_states being solved is not used (counted stale)', low=0.0, high=1e6,
+        low_open=True)
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any] | None = None) -> 'FkConfig':
@@ -404,3 +399,24 @@ def config_from_arguments(params_files: Iterable[str | Path] = (),
     if values.get('initial_pose') == '':     # "-p initial_pose:=" as in rcl: not set
         values['initial_pose'] = []
     return FkConfig.from_values(values)
+
+
+# --------------------------------------------------------------- docs/fk_node.md
+def parameters_markdown() -> str:
+    """Return the parameter table of docs/fk_node.md (generated from the specs)."""
+    rows = ['| parameter | default | unit | range / values | when | description |',
+            '|---|---|---|---|---|---|']
+    for spec in PARAMETER_SPECS:
+        default = list(spec.default) if isinstance(spec.default, tuple) else spec.default
+        if isinstance(default, bool):
+            default = str(default).lower()
+        elif spec.name == 'robot_description':
+            default = "'' (packaged craft_like_4c)"
+        rows.append(f'| `{spec.name}` | `{default}` | {spec.unit} | {spec.constraints() or "-"} '
+                    f"| {'start (read-only)' if spec.read_only else 'live'} "
+                    f'| {spec.description} |')
+    return '\n'.join(rows) + '\n'
+
+
+if __name__ == '__main__':      # python -m cdpr_fk.nodes.fk_config: the table of docs/fk_node.md
+    print(parameters_markdown(), end='')

@@ -1,203 +1,138 @@
 """
-fk_node (node name ``cdpr_fk``): online forward kinematics of a suspended CDPR.
+fk_node (node name ``cdpr_fk``): online forward kinematics of a suspended CDPR, a managed node.
 
 Subscribes ``joint_states`` (winch encoders, matched to cables by name),
 ``gravity_wrench``, and the optional ``imu`` and ``measured_tensions``;
 publishes ``platform_pose``, ``cable_tensions``,
-``platform_pose_with_covariance`` (while somebody subscribes to it),
-``cable_markers``, ``/tf`` and ``/diagnostics`` (status ``cdpr_fk:
-solver``). See INTERFACE.md and docs/fk_node.md.
+``platform_pose_with_covariance`` (computed only while somebody subscribes),
+``cable_markers`` (likewise), ``/tf`` and ``/diagnostics`` (status
+``cdpr_fk: solver``). See INTERFACE.md and docs/fk_node.md.
 
-The node is thin: its parameters are :class:`~cdpr_fk.nodes.fk_config.FkConfig`,
-the per-message work is :class:`~cdpr_fk.nodes.fk_processor.FkProcessor`
-(no rclpy), the pose comes from an estimator (:mod:`cdpr_fk.estimator`).
-Everything is built once at configure time; the hot inputs are served by
-the lean spin loop (:mod:`cdpr_fk.nodes.lean_spin`) unless ``executor:=rclpy``.
+Lifecycle (rclpy.lifecycle): configure = load the robot file, build the
+processor and its estimator, compile the kernels, create the endpoints;
+activate = solve and publish; deactivate = inputs counted, not solved;
+cleanup = forget the robot; shutdown = finalized, and the process exits 0.
+``autostart`` (default true) configures and activates at start.
+
+The node is thin: its parameters are :class:`~cdpr_fk.nodes.fk_config.FkConfig`
+(declared by :mod:`~cdpr_fk.nodes.fk_parameters`), the per-message work is
+:class:`~cdpr_fk.nodes.fk_processor.FkProcessor` (no rclpy), the pose comes
+from an estimator (:mod:`cdpr_fk.estimator`). The hot inputs are served by the
+lean spin loop (:mod:`cdpr_fk.nodes.lean_spin`) unless ``executor:=rclpy``.
 """
 from __future__ import annotations
 
-import array
 import gc
 from pathlib import Path
 import sys
+import time
 
-from cdpr_fk.nodes import fk_config
-from cdpr_fk.nodes.fk_config import ConfigError, FkConfig, NODE_NAME, PARAMETER_SPECS
-from cdpr_fk.nodes.fk_outputs import Visualization
+from cdpr_fk.nodes import fk_parameters
+from cdpr_fk.nodes.fk_config import ConfigError, FkConfig, NODE_NAME
 from cdpr_fk.nodes.fk_processor import FkProcessor
+from cdpr_fk.nodes.fk_visualization import VisualizationMixin
 from cdpr_msgs_py import qos, topics
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, WrenchStamped
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
-from rclpy.exceptions import ParameterUninitializedException
-from rclpy.node import Node
-from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from sensor_msgs.msg import Imu, JointState
 
-__all__ = ['ConfigError', 'FkNode', 'FkProcessor', 'main', 'NODE_NAME']
+__all__ = ['ConfigError', 'FkNode', 'FkProcessor', 'main', 'NODE_NAME', 'StartupError']
 
 #: Seconds between two log lines of one kind (rclpy throttles per logger and call site).
 LOG_THROTTLE = 2.0
+#: Seconds the process keeps serving after the shutdown transition (the reply goes out).
+FINALIZED_LINGER = 0.5
+SUCCESS = TransitionCallbackReturn.SUCCESS
+FAILURE = TransitionCallbackReturn.FAILURE
 
 
 class StartupError(RuntimeError):
     """fk_node cannot start; the one error line is already logged."""
 
 
-def parameter_descriptor(spec) -> ParameterDescriptor:
-    """Return the ROS descriptor of a ParameterSpec: description with unit, range, read-only."""
-    d = ParameterDescriptor(description=spec.text(), additional_constraints=spec.constraints(),
-                            read_only=spec.read_only)
-    if spec.kind == fk_config.INTEGER:
-        d.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high),
-                                        step=0)]
-    elif spec.kind == fk_config.DOUBLE:
-        # dynamic typing: "-p markers_rate:=10" (an integer) is accepted and checked
-        d.dynamic_typing = True
-        d.floating_point_range = [FloatingPointRange(from_value=float(spec.low),
-                                                     to_value=float(spec.high), step=0.0)]
-    elif spec.kind in (fk_config.DOUBLES, fk_config.DOUBLE_ARRAY) \
-            and spec.name != 'initial_pose':
-        d.dynamic_typing = True
-    return d
-
-
-def _plain(value):
-    """Return a parameter value as FkConfig takes it (rclpy's arrays as lists)."""
-    if isinstance(value, (array.array, tuple, list)) or type(value).__name__ == 'ndarray':
-        return [v.item() if hasattr(v, 'item') else v for v in value]
-    return value
-
-
-class FkNode(Node):
+class FkNode(VisualizationMixin, LifecycleNode):
     """
-    The fk_node ROS node: parameters, publishers, subscriptions and timers around a processor.
+    The fk_node managed node: parameters, lifecycle, endpoints around a processor.
 
-    ``FkNode(**node_kwargs)`` declares every parameter of :data:`PARAMETER_SPECS`,
-    validates them (:class:`StartupError` after one error line), loads the
-    robot file, builds the processor and its estimator, compiles the kernels
-    and starts publishing. Subclasses may override :meth:`make_processor`.
+    ``FkNode(**node_kwargs)`` declares every parameter (one error line and
+    :class:`StartupError` for a bad value) and, with ``autostart``,
+    configures (:class:`StartupError` if that fails) and activates.
+    Subclasses may override :meth:`make_processor`. Attributes:
+    ``processor`` (None while unconfigured), ``config`` (FkConfig, live
+    values included), ``entities_revision`` (bumped on every endpoint change,
+    for lean_spin), ``finalized``.
     """
 
     def __init__(self, **node_kwargs):
         super().__init__(NODE_NAME, **node_kwargs)
+        from cdpr_fk.robot import packaged_robot_path
         self._loggers = {}
-        #: Incremented whenever entities are created or destroyed (lean_spin rebuilds).
         self.entities_revision = 0
         self.processor: FkProcessor | None = None
+        self.finalized = False
+        self.finalized_at = 0.0
+        self._active = False
+        self._endpoints = []          # (destroy function, entity) made at configure
+        self._configure_error = ''
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         try:
-            self.config = self._declare_parameters()
+            self.config: FkConfig = fk_parameters.declare_parameters(
+                self, str(packaged_robot_path()))
         except ConfigError as exc:
-            self._startup_error(exc)
+            self.get_logger().error(f'cdpr_fk: error: {exc}')
+            raise StartupError(str(exc)) from None
         self.executor_mode = self.config.executor
-        self._configure()
-        self._activate()
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        if self.config.autostart:
+            if self.trigger_configure() != SUCCESS:
+                raise StartupError(self._configure_error)
+            self.trigger_activate()
+        else:
+            self.get_logger().info('cdpr_fk unconfigured (autostart false): waiting for '
+                                   f'{self.get_fully_qualified_name()}/change_state configure')
 
-    # ------------------------------------------------------------- parameters
-    def _declare_parameters(self) -> FkConfig:
-        from cdpr_fk.robot import packaged_robot_path
-        values = {}
-        for spec in PARAMETER_SPECS:
-            descriptor = parameter_descriptor(spec)
-            if spec.name == 'initial_pose':
-                self.declare_parameter(spec.name, Parameter.Type.DOUBLE_ARRAY, descriptor)
-                try:
-                    value = self.get_parameter(spec.name).value
-                except ParameterUninitializedException:   # not set, or [] in a params file
-                    value = []
-                if value is None or isinstance(value, str) and value.strip() in ('', '[]'):
-                    value = []
-            else:
-                default = spec.default
-                if spec.name == 'robot_description':
-                    default = str(packaged_robot_path())
-                if isinstance(default, tuple):
-                    default = list(default)
-                self.declare_parameter(spec.name, default, descriptor)
-                value = self.get_parameter(spec.name).value
-            values[spec.name] = _plain(value)
-        return FkConfig.from_values(values)
-
-    def _startup_error(self, exc) -> None:
-        self.get_logger().error(f'cdpr_fk: error: {exc}')
-        raise StartupError(str(exc)) from None
-
-    # ------------------------------------------------------------- configure / activate
+    # ------------------------------------------------------------- lifecycle
     def make_processor(self, robot) -> FkProcessor:
         """Return the processor of ``robot`` with this node's configuration."""
         return FkProcessor(robot, self.config, log=self._log)
 
-    def _configure(self) -> None:
-        """Load the robot, build processor and estimator, compile; create the endpoints."""
+    def on_configure(self, state) -> TransitionCallbackReturn:
+        """Load the robot, build processor and estimator, compile, create the endpoints."""
         from cdpr_fk.robot import load_robot, packaged_robot_path, RobotFileError
-        path = self.config.robot_description or str(packaged_robot_path())
         try:
+            path = self.config.robot_description or str(packaged_robot_path())
             robot = load_robot(Path(path).expanduser())
             self.processor = self.make_processor(robot)
-        except (RobotFileError, ConfigError) as exc:
-            self._startup_error(exc)
-        except (ValueError, TypeError) as exc:   # e.g. a solver setting out of range
-            self._startup_error(f'bad configuration: {type(exc).__name__}: {exc}')
-        processor = self.processor
-        self.get_logger().info(f'dynamics.model {self.config.dynamics_model}: '
-                               f'{processor.dynamics_model} ({processor.dynamics_reason})')
-        # compile or load the numba kernels now, not on the first message
-        self._announce_kernel_compile()
-        self._warm_up_s = processor.estimator.warm_up()
-        self._create_endpoints()
+            self.processor.solving = False
+            self.get_logger().info(f'dynamics.model {self.config.dynamics_model}: '
+                                   f'{self.processor.dynamics_model} '
+                                   f'({self.processor.dynamics_reason})')
+            # compile or load the numba kernels now, not on the first message
+            self._announce_kernel_compile()
+            self._warm_up_s = self.processor.estimator.warm_up()
+            self._create_endpoints()
+        except Exception as exc:      # one error line, whatever it is; stay unconfigured
+            if isinstance(exc, (RobotFileError, ConfigError)):
+                text = str(exc)
+            else:                     # e.g. a solver setting out of range
+                text = f'bad configuration: {type(exc).__name__}: {exc}'
+            self._forget()
+            self._configure_error = text
+            self.get_logger().error(f'cdpr_fk: error: {text}')
+            return FAILURE
+        robot = self.processor.robot
+        self.get_logger().info(f"cdpr_fk configured: robot '{robot.name}'")
+        return SUCCESS
 
-    def _create_endpoints(self) -> None:
-        in_qos = qos.sensor_input(self.config.input_reliability)
-        # No default QoS-event handlers on the per-message endpoints: each adds
-        # waitables the executor rebuilds its wait set with on every wake-up
-        # (measured ~13 per wait), a large share of the per-message cost at 1 kHz.
-        pub_events = PublisherEventCallbacks(use_default_callbacks=False)
-        sub_events = SubscriptionEventCallbacks(use_default_callbacks=False)
-        self.pose_pub = self.create_publisher(PoseStamped, topics.PLATFORM_POSE, qos.OUTPUT,
-                                              event_callbacks=pub_events)
-        self.tension_pub = self.create_publisher(JointState, topics.CABLE_TENSIONS, qos.OUTPUT,
-                                                 event_callbacks=pub_events)
-        # the covariance is computed only while somebody subscribes: the count is
-        # kept by the publisher's matched event, not asked per message
-        self.pose_cov_pub = self.create_publisher(
-            PoseWithCovarianceStamped, topics.PLATFORM_POSE_WITH_COVARIANCE, qos.OUTPUT,
-            event_callbacks=PublisherEventCallbacks(
-                matched=self._on_covariance_matched, use_default_callbacks=False))
-        self.processor.want_covariance = False
-        self.odometry_pub = None
-        if self.processor.estimator.provides_twist:
-            from nav_msgs.msg import Odometry
-            self.odometry_pub = self.create_publisher(Odometry, topics.PLATFORM_ODOMETRY,
-                                                      qos.OUTPUT, event_callbacks=pub_events)
-        self.diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
-                                              qos.DIAGNOSTICS)
+    def on_activate(self, state) -> TransitionCallbackReturn:
+        """Solve and publish (the lifecycle publishers are enabled)."""
+        ret = super().on_activate(state)
+        self._active = True
+        self.processor.solving = True
         processor = self.processor
-        self._wrench_sub = self.create_subscription(WrenchStamped, topics.GRAVITY_WRENCH,
-                                                    processor.handle_wrench, qos.WRENCH_INPUT,
-                                                    event_callbacks=sub_events)
-        self._joint_sub = self.create_subscription(JointState, topics.JOINT_STATES,
-                                                   self._on_joint_state, in_qos,
-                                                   event_callbacks=sub_events)
-        self._imu_sub = self.create_subscription(Imu, topics.IMU, processor.handle_imu, in_qos,
-                                                 event_callbacks=sub_events)
-        self._tension_sub = self.create_subscription(JointState, topics.MEASURED_TENSIONS,
-                                                     processor.handle_tensions, in_qos,
-                                                     event_callbacks=sub_events)
-        self._diag_msg = DiagnosticArray()
-        # steady clock: diagnostics keep coming while /clock is paused
-        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._diag_timer = self.create_timer(self.config.diagnostics_period,
-                                             self._publish_diagnostics, clock=self._steady)
-        self._setup_seed_requests()
-        self._setup_visualization()
-        self.entities_revision += 1
-
-    def _activate(self) -> None:
-        processor = self.processor
-        processor.solving = True
         initial = processor.config.initial_pose
         initial_txt = f'initial pose {list(initial)}' if len(initial) else 'cold start'
         robot = processor.robot
@@ -206,14 +141,162 @@ class FkNode(Node):
             f'{robot.source}), solver {self.config.solver}, {initial_txt}, '
             f'input {self.resolve_topic_name(topics.JOINT_STATES)}, '
             f'kernels ready in {self._warm_up_s:.2f} s')
+        return ret
+
+    def on_deactivate(self, state) -> TransitionCallbackReturn:
+        """Stop solving and publishing; inputs are still counted."""
+        self._active = False
+        self.processor.solving = False
+        self.get_logger().info('cdpr_fk inactive: inputs counted, not solved')
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state) -> TransitionCallbackReturn:
+        """Forget the robot, the processor and the endpoints."""
+        self._forget()
+        self.get_logger().info('cdpr_fk unconfigured: robot forgotten')
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state) -> TransitionCallbackReturn:
+        """Drop everything (finalized); the process exits 0 after FINALIZED_LINGER s."""
+        self._forget()
+        self.finalized, self.finalized_at = True, time.monotonic()
+        self.get_logger().info('cdpr_fk finalized: exiting')
+        return SUCCESS
+
+    def on_error(self, state) -> TransitionCallbackReturn:
+        """Go back to unconfigured after an error in a transition."""
+        self._forget()
+        return SUCCESS
+
+    def should_stop(self) -> bool:
+        """Tell the spin loop to end (finalized and the last replies sent)."""
+        return self.finalized and time.monotonic() > self.finalized_at + FINALIZED_LINGER
+
+    def _forget(self) -> None:
+        self._active = False
+        for destroy, entity in reversed(self._endpoints):
+            try:
+                destroy(entity)
+            except Exception:   # already gone: nothing to forget
+                pass
+        self._endpoints = []
+        self.entities_revision += 1
+        self.processor = None
+
+    # ------------------------------------------------------------- endpoints
+    def _publisher(self, msg_type, topic, profile, managed=True, **kw):
+        if managed:
+            pub = self.create_lifecycle_publisher(msg_type, topic, profile, **kw)
+            if self._active:      # created while active (a live parameter): enabled now
+                pub.on_activate(None)
+            self._endpoints.append((self.destroy_lifecycle_publisher, pub))
+        else:
+            pub = self.create_publisher(msg_type, topic, profile, **kw)
+            self._endpoints.append((self.destroy_publisher, pub))
+        return pub
+
+    def _subscription(self, msg_type, topic, callback, profile, **kw):
+        sub = self.create_subscription(msg_type, topic, callback, profile, **kw)
+        self._endpoints.append((self.destroy_subscription, sub))
+        self.entities_revision += 1
+        return sub
+
+    def _timer(self, period, callback):
+        timer = self.create_timer(period, callback, clock=self._steady)
+        self._endpoints.append((self.destroy_timer, timer))
+        self.entities_revision += 1
+        return timer
+
+    def _destroy(self, entity) -> None:
+        for i, (destroy, e) in enumerate(self._endpoints):
+            if e is entity:
+                del self._endpoints[i]
+                destroy(entity)
+                self.entities_revision += 1
+                return
+
+    def _create_endpoints(self) -> None:
+        processor = self.processor
+        in_qos = qos.sensor_input(self.config.input_reliability)
+        # No default QoS-event handlers on the per-message endpoints: each adds
+        # waitables the executor rebuilds its wait set with on every wake-up
+        # (measured ~13 per wait), a large share of the per-message cost at 1 kHz.
+        pub_events = PublisherEventCallbacks(use_default_callbacks=False)
+        sub_events = SubscriptionEventCallbacks(use_default_callbacks=False)
+        self.pose_pub = self._publisher(PoseStamped, topics.PLATFORM_POSE, qos.OUTPUT,
+                                        event_callbacks=pub_events)
+        self.tension_pub = self._publisher(JointState, topics.CABLE_TENSIONS, qos.OUTPUT,
+                                           event_callbacks=pub_events)
+        # the covariance is computed only while somebody subscribes: the count is
+        # kept by the publisher's matched event, not asked per message
+        processor.want_covariance = False
+        self.pose_cov_pub = self._publisher(
+            PoseWithCovarianceStamped, topics.PLATFORM_POSE_WITH_COVARIANCE, qos.OUTPUT,
+            event_callbacks=PublisherEventCallbacks(
+                matched=self._on_covariance_matched, use_default_callbacks=False))
+        self.odometry_pub = None
+        if processor.estimator.provides_twist:
+            from nav_msgs.msg import Odometry
+            self.odometry_pub = self._publisher(Odometry, topics.PLATFORM_ODOMETRY, qos.OUTPUT,
+                                                event_callbacks=pub_events)
+        # diagnostics also while inactive (inputs counted)
+        self.diag_pub = self._publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS,
+                                        managed=False)
+        self._wrench_sub = self._subscription(WrenchStamped, topics.GRAVITY_WRENCH,
+                                              processor.handle_wrench, qos.WRENCH_INPUT,
+                                              event_callbacks=sub_events)
+        self._joint_sub = self._subscription(JointState, topics.JOINT_STATES,
+                                             self._on_joint_state, in_qos,
+                                             event_callbacks=sub_events)
+        self._imu_sub = self._subscription(Imu, topics.IMU, processor.handle_imu, in_qos,
+                                           event_callbacks=sub_events)
+        self._tension_sub = self._subscription(JointState, topics.MEASURED_TENSIONS,
+                                               processor.handle_tensions, in_qos,
+                                               event_callbacks=sub_events)
+        self._diag_msg = DiagnosticArray()
+        # steady clock: diagnostics keep coming while /clock is paused
+        self._diag_timer = self._timer(self.config.diagnostics_period, self._publish_diagnostics)
+        self._setup_seed_requests()
+        self._setup_visualization()
 
     def hot_handlers(self) -> dict:
         """Return ``{subscription: handler}`` of the per-message inputs (lean_spin)."""
         processor = self.processor
+        if processor is None:
+            return {}
         return {self._joint_sub: self._handle_joint_state,
                 self._wrench_sub: processor.handle_wrench,
                 self._imu_sub: processor.handle_imu,
                 self._tension_sub: processor.handle_tensions}
+
+    # ------------------------------------------------------------- parameters
+    def _on_set_parameters(self, parameters):
+        """Validate (refused: the reason, the old value kept), then apply the live ones."""
+        new, why = fk_parameters.check_parameters(self.config, parameters)
+        if new is None:
+            return fk_parameters.result(False, why)
+        if new == self.config:
+            return fk_parameters.result(True)
+        if self.processor is not None:
+            try:
+                self.processor.apply_config(new)       # all or nothing
+            except ConfigError as exc:
+                return fk_parameters.result(False, str(exc))
+            old, self.config = self.config, new
+            self._apply_node_parameters(old, new)
+        else:
+            self.config = new
+        return fk_parameters.result(True)
+
+    def _apply_node_parameters(self, old: FkConfig, new: FkConfig) -> None:
+        if new.diagnostics_period != old.diagnostics_period:
+            self._diag_timer.timer_period_ns = int(round(new.diagnostics_period * 1e9))
+        if (new.markers_rate, new.publish_tf, new.tf_rate) != (
+                old.markers_rate, old.publish_tf, old.tf_rate):
+            self._update_visualization(old, new)
+        self.get_logger().info('parameters set: ' + ', '.join(
+            f'{name} = {value}' for name, value in new.as_values().items()
+            if value != old.as_values()[name]))
 
     # ------------------------------------------------------------- per message
     def _log(self, level: str, key: str, text: str) -> None:
@@ -254,12 +337,16 @@ class FkNode(Node):
                 self.odometry_pub.publish(processor.odometry_msg)
 
     def _on_covariance_matched(self, info) -> None:
-        self.processor.want_covariance = info.current_count > 0
+        if self.processor is not None:
+            self.processor.want_covariance = info.current_count > 0
 
     def _publish_diagnostics(self) -> None:
+        if self.processor is None:
+            return
         msg = self._diag_msg
         msg.header.stamp = self.get_clock().now().to_msg()
-        msg.status = [self.processor.diagnostic_status()]
+        msg.status = [self.processor.diagnostic_status(
+            extra=[('lifecycle state', 'active' if self._active else 'inactive')])]
         self.diag_pub.publish(msg)
 
     def _announce_kernel_compile(self) -> None:
@@ -277,12 +364,13 @@ class FkNode(Node):
 
     # ------------------------------------------------------------- ~/reset and initialpose
     def _setup_seed_requests(self) -> None:
+        from rclpy.qos import QoSProfile
         from std_srvs.srv import Trigger
-        self._reset_srv = self.create_service(Trigger, topics.RESET_SERVICE, self._on_reset)
+        srv = self.create_service(Trigger, topics.RESET_SERVICE, self._on_reset)
+        self._endpoints.append((self.destroy_service, srv))
         # reliable, volatile: what RViz's "2D Pose Estimate" tool publishes with
-        self._initial_pose_sub = self.create_subscription(
-            PoseWithCovarianceStamped, topics.INITIAL_POSE, self._on_initial_pose,
-            QoSProfile(depth=10))
+        self._subscription(PoseWithCovarianceStamped, topics.INITIAL_POSE,
+                           self._on_initial_pose, QoSProfile(depth=10))
 
     def _on_reset(self, request, response):
         self.processor.request_cold_start()
@@ -297,77 +385,11 @@ class FkNode(Node):
         pose, _ = cv.pose_with_covariance_to_arrays(msg)
         self.processor.request_initial_pose(pose, msg.header.frame_id)
 
-    # ------------------------------------------------------------- cable_markers and /tf
-    def _setup_visualization(self) -> None:
-        """Marker and TF publishers, each driven by its own steady-clock timer."""
-        config, processor = self.config, self.processor
-        robot = processor.robot
-        self._viz = Visualization(robot, processor.model)
-        self._viz_failed = False
-        self._marker_subscribers = 0
-        self.markers_pub = None
-        self._markers_timer = None
-        if config.markers_rate > 0:
-            from visualization_msgs.msg import MarkerArray
-            self.markers_pub = self.create_publisher(
-                MarkerArray, topics.CABLE_MARKERS, QoSProfile(depth=10),
-                event_callbacks=PublisherEventCallbacks(matched=self._on_markers_matched,
-                                                        use_default_callbacks=False))
-            self._markers_timer = self.create_timer(1.0 / config.markers_rate,
-                                                    self._publish_markers, clock=self._steady)
-        self.tf_pub = None
-        self._tf_stamp_ns = None
-        if config.publish_tf:
-            try:
-                from tf2_msgs.msg import TFMessage
-            except ImportError:
-                self.get_logger().info(
-                    f'publish_tf: tf2_msgs cannot be imported, so no {robot.base_frame} -> '
-                    f'{robot.platform_frame} transform on {topics.TF} (install tf2_msgs, '
-                    'e.g. ros-jazzy-tf2-msgs; cable_markers and platform_pose are in '
-                    'the base frame and need no TF)')
-            else:
-                # tf2_ros.TransformBroadcaster's QoS: reliable, volatile, depth 100
-                self.tf_pub = self.create_publisher(TFMessage, topics.TF, QoSProfile(depth=100))
-                self._tf_msg = self._viz.make_tf_message(processor.pose_msg.header.stamp)
-                self._tf_timer = self.create_timer(1.0 / config.tf_rate, self._publish_tf,
-                                                   clock=self._steady)
-
-    def _on_markers_matched(self, info) -> None:
-        self._marker_subscribers = info.current_count
-
-    def _publish_markers(self) -> None:
-        processor = self.processor
-        if not self._marker_subscribers or processor.messages_out == 0:
-            return        # nobody looks, or no pose yet: no work
-        est = processor.estimator
-        try:
-            msg = self._viz.markers(est.pose, est.tensions, processor.pose_msg.header.stamp)
-        except Exception as exc:  # visualization must never stop the node
-            if not self._viz_failed:
-                self._viz_failed = True
-                self.get_logger().error(f'cable_markers: {type(exc).__name__}: {exc}')
-            return
-        self.markers_pub.publish(msg)
-
-    def _publish_tf(self) -> None:
-        from cdpr_msgs_py import conversions as cv
-        processor = self.processor
-        if processor.messages_out == 0:
-            return
-        stamp = processor.pose_msg.header.stamp
-        stamp_ns = cv.stamp_to_ns(stamp)
-        if stamp_ns == self._tf_stamp_ns:   # tf2 warns about repeated stamps
-            return
-        self._tf_stamp_ns = stamp_ns
-        self._viz.fill_tf(self._tf_msg, processor.estimator.pose, stamp)
-        self.tf_pub.publish(self._tf_msg)
-
 
 def main(args=None) -> int:
     import rclpy
     from rclpy.exceptions import ParameterException
-    from rclpy.executors import ExternalShutdownException
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     rclpy.init(args=args)
     node = None
@@ -389,11 +411,14 @@ def main(args=None) -> int:
             gc.freeze()
             if node.executor_mode == 'lean':
                 from cdpr_fk.nodes import lean_spin
-                lean_spin.spin(node, node.hot_handlers)
+                lean_spin.spin(node, node.hot_handlers, should_stop=node.should_stop)
             else:
                 # SingleThreadedExecutor: rclpy.experimental.EventsExecutor (7.1.6)
                 # was tried and busy-loops at 100 % CPU without delivering messages.
-                rclpy.spin(node)
+                executor = SingleThreadedExecutor()
+                executor.add_node(node)
+                while rclpy.ok() and not node.should_stop():
+                    executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -412,9 +412,13 @@ class FkProcessor:
             values += counters.values(self.last_stamp_ns, self._max_age_ns)
         return values
 
-    def diagnostic_status(self, hardware_id: str = ''):
-        """Build the ``cdpr_fk: solver`` DiagnosticStatus (stability computed here)."""
-        values = self.diagnostic_values()
+    def diagnostic_status(self, hardware_id: str = '', extra=()):
+        """
+        Build the ``cdpr_fk: solver`` DiagnosticStatus (stability computed here).
+
+        ``extra``: key/value pairs put first (the node's lifecycle state).
+        """
+        values = list(extra) + self.diagnostic_values()
         level, message = fk_outputs.status_level(
             dict(values), self.messages_in - self.messages_inactive, self.messages_out,
             sum(self.rejected.values()), self.wrench_is_stale())
