@@ -19,9 +19,24 @@
     # Recorded topics to replay (list of names). Empty = all topics in the file.
     topics: []
 
-    # Publish /clock (rosgraph_msgs/Clock) from the recording's log times (bool). Default true.
-    clock: true
+    # Publish /clock (rosgraph_msgs/Clock), as rosbag2's --clock (bool). Default false.
+    # true: at clock_rate Hz of wall time, the playback time (first log time +
+    # elapsed wall time x rate; with rate 0 the log time of the message going out),
+    # through gaps between messages too. A recorded /clock topic is never replayed.
+    clock: false
 
-    # Before the first message wait up to this long until every replayed topic
-    # has a subscriber (s). Default 5.0.
+    # Rate of /clock with clock: true (Hz, > 0). Default 40.0 (rosbag2's).
+    clock_rate: 40.0
+
+    # Before the first message wait up to this long (s; 0 = do not wait) until
+    #  - every replayed topic listed in wait_for_topics has a subscriber, and
+    #  - every subscriber the ROS graph shows on a replayed topic is matched;
+    # with neither (nothing listed in the bag, nobody subscribed), until a first
+    # subscriber on any replayed topic. Topics nobody subscribes to (e.g. the
+    # ground truth without compare_node) are not waited for. Default 5.0.
     wait_for_subscribers: 5.0
+
+    # Replayed topics that must have a subscriber before the first message (list of
+    # names; names the bag does not hold are ignored). Default: fk_node's encoder
+    # input as the recordings name it.
+    wait_for_topics: [/cdpr/joint_states]

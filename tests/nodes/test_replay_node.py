@@ -81,7 +81,8 @@ def test_rate_sets_duration_and_everything_arrives(bag, rate):
 
 def test_rate_zero_topics_filter_and_clock(bag):
     got, clocks, rc, out = _run_and_collect(
-        bag, ['rate:=0', 'topics:=[/laser_tracker/pose]', 'wait_for_subscribers:=10.0'],
+        bag, ['rate:=0', 'topics:=[/laser_tracker/pose]', 'wait_for_subscribers:=10.0',
+              'clock:=true'],   # the old form: clock is off by default now
         clock=True)
     assert rc == 0, out
     assert len(got['/laser_tracker/pose']) == N
@@ -213,3 +214,49 @@ def test_topics_of_unloadable_or_service_types_are_skipped(tmp_path):
     assert rc == 0, out
     assert 'alien_msgs/msg/Probe' in out and 'AddTwoInts_Event' in out and 'Traceback' not in out
     assert got == [m[3] for m in messages]
+
+
+def test_default_no_clock_and_no_wait_for_topics_nobody_subscribes_to(tmp_path):
+    # the launch file's case without compare_node: fk_node subscribes the encoders, nobody
+    # the truth; a recorded /clock is in the bag. Replay starts at once, sends no /clock.
+    path = tmp_path / 'with_clock.mcap'
+    with mcap_io.McapWriter(path) as w:
+        for k in range(N):
+            t = T0 + k * PERIOD
+            js = JointState()
+            js.name, js.position = ['winch_1'], [float(k)]
+            w.add('/cdpr/joint_states', js, t)
+            w.add('/laser_tracker/pose', PoseStamped(), t)
+            recorded = Clock()
+            recorded.clock.sec = 1234
+            w.add('/clock', recorded, t)
+    got, clocks = [], []
+    with ros_environment() as env, ros_client() as (node, spin):
+        node.create_subscription(JointState, '/cdpr/joint_states', got.append, 1000)
+        node.create_subscription(Clock, '/clock', clocks.append, 10)
+        start = time.monotonic()
+        proc = _replay(path, 'rate:=0', 'wait_for_subscribers:=30.0', env=env)
+        assert wait_for(lambda: proc.poll() is not None, 25.0, spin=spin)
+        took = time.monotonic() - start
+        wait_for(lambda: len(got) >= N, 2.0, spin=spin)
+        rc, out = stop_node(proc)
+    assert rc == 0 and 'Traceback' not in out, out
+    assert took < 15.0, f'waited for the unsubscribed truth topic ({took:.1f} s)\n{out}'
+    assert 'replaying anyway' not in out, out
+    assert len(got) == N
+    assert clocks == [], 'clock is off by default and the recorded /clock is not replayed'
+    assert '/clock' in out and 'never replayed' in out
+
+
+def test_empty_bag_with_loop_warns_and_exits_0(tmp_path):
+    path = tmp_path / 'empty.mcap'
+    with mcap_io.McapWriter(path) as w:
+        w.add_channel('/cdpr/joint_states', 'sensor_msgs/msg/JointState')
+    with ros_environment() as env:
+        proc = _replay(path, 'loop:=true', 'wait_for_subscribers:=30.0', env=env)
+        try:
+            out, _ = proc.communicate(timeout=20)
+        finally:
+            stop_node(proc)
+    assert proc.returncode == 0, out
+    assert 'no messages to replay' in out and 'Traceback' not in out
