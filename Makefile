@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv kernels test demo bench recordings calibrate-demo bench-calibration clean-ws
+.PHONY: venv kernels test demo bench recordings check-recordings calibrate-demo bench-calibration clean-ws
 
 venv: $(STAMP)
 
@@ -42,10 +42,16 @@ bench: kernels
 	$(PY) bench/calibration.py --sizes 600 10000 --repeats 3
 	$(PY) bench/fk_call_cost.py --breakdown | tee bench/results/fk_call_cost.txt
 
-# Regenerate the bundled simulated recordings from their sidecars' commands
-# (deterministic: the same code gives the same bytes).
+# Regenerate the bundled simulated recordings from their sidecars' commands and note
+# this machine's numerics in recordings/numerics.yaml (same bytes where they match,
+# same decoded values within 1e-12 anywhere: docs/recordings.md).
 recordings: kernels
-	$(PY) -m cdpr_fk.nodes.sim_recording --regenerate $(filter-out %_true_robot.yaml,$(sort $(wildcard recordings/*.yaml)))
+	$(PY) -m cdpr_fk.nodes.sim_recording --regenerate $(filter-out %_true_robot.yaml recordings/numerics.yaml,$(sort $(wildcard recordings/*.yaml)))
+	$(PY) tools/check_recordings.py --write-numerics
+
+# Regenerate every recording into a scratch directory and check that promise (~20 s).
+check-recordings: kernels
+	$(PY) tools/check_recordings.py
 
 # Calibrate the CRAFT-like robot on the simulated calibration recording (model error from a
 # perturbed "true" robot) and report FK before/after on the held-out validation recording.

@@ -1,22 +1,28 @@
 """
-The bundled recordings: exact CDR for a strict decoder, rosbag2's MCAP layout, regeneration.
+The bundled recordings: exact CDR for a strict decoder, rosbag2's MCAP layout, regeneration
+(same decoded values within 1e-12 on any CPU, same bytes where the numerics match).
 
 Checked with readers that are not ours: ``rosbags``' AnyReader (types from the
 definitions stored in the file, strict CDR decoder that rejects left-over
 bytes) and the ``mcap`` library's reader (records as INTERFACE.md states).
 """
-import shlex
+import importlib.util
+import os
 from pathlib import Path
+import platform
+import subprocess
+import sys
 
 import pytest
 import yaml
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 
-from cdpr_fk.nodes import sim_recording
 
 RECORDINGS = Path(__file__).resolve().parents[2] / 'recordings'
 FILES = sorted(RECORDINGS.glob('*.mcap'))
+SPIRAL = RECORDINGS / 'craft_like_4c_spiral.yaml'
+CHECK_TOOL = RECORDINGS.parent / 'tools' / 'check_recordings.py'
 
 
 def test_every_recording_has_a_simulated_sidecar():
@@ -60,17 +66,64 @@ def test_rosbag2_mcap_layout(path):
     assert {c.topic for c in summary.channels.values()} == set(side['topics'])
 
 
-def test_regenerating_from_the_sidecar_gives_the_same_bytes(tmp_path):
-    # the smallest recording; its sidecar command with --out moved to tmp_path (same name)
-    original = RECORDINGS / 'craft_like_4c_spiral.mcap'
-    side = yaml.safe_load(original.with_suffix('.yaml').read_text())
-    argv = shlex.split(side['generator']['command'])
-    out = tmp_path / original.name
-    argv[argv.index('--out') + 1] = str(out)
-    sidecar = tmp_path / 'craft_like_4c_spiral.yaml'
-    side_tmp = dict(side, generator=dict(side['generator'], command=shlex.join(argv)))
-    sidecar.write_text(yaml.safe_dump(side_tmp))
-    assert sim_recording.main(['--regenerate', str(sidecar)]) == 0
-    assert out.read_bytes() == original.read_bytes()
-    regenerated = yaml.safe_load(sidecar.read_text())
-    assert regenerated == side_tmp
+def _check_recordings_tool():
+    spec = importlib.util.spec_from_file_location('check_recordings', CHECK_TOOL)
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    return tool
+
+
+def test_regenerated_recording_has_the_same_values_and_bytes_where_promised(tmp_path):
+    # the smallest recording, from its sidecar's command with --out moved to tmp_path
+    tool = _check_recordings_tool()
+    promised = tool.machine_numerics() == tool.recorded_numerics()
+    problems = tool.check(SPIRAL, tmp_path, bytes_promised=promised)
+    assert problems == [], '\n'.join(problems)
+
+
+@pytest.mark.skipif(platform.machine() != 'x86_64', reason='OpenBLAS x86-64 kernel names')
+def test_regenerated_with_another_cpus_blas_kernels_has_the_same_values(tmp_path):
+    # OpenBLAS picks its kernels by CPU: Haswell is what it runs on AMD EPYC (Zen 1-3);
+    # the bytes then differ (the 2026 AMD failure), the decoded values must not
+    env = dict(os.environ, OPENBLAS_CORETYPE='Haswell')
+    done = subprocess.run([sys.executable, str(CHECK_TOOL), '--out', str(tmp_path), str(SPIRAL)],
+                          env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "'openblas_cores': ['Haswell']" in done.stdout, done.stdout
+    assert 'values equal within 1e-12' in done.stdout, done.stdout
+
+
+def _perturbed_copy(original, out, topic, index, change):
+    """A copy of ``original`` with message ``index`` of ``topic`` changed by ``change(msg)``."""
+    from cdpr_msgs_py import bags, mcap_io
+    seen = 0
+    with mcap_io.McapWriter(out) as w:
+        for rec in bags.read_messages(original):
+            if rec.topic == topic:
+                if seen == index:
+                    msg = bags.deserialize(rec)
+                    change(msg)
+                    w.add(rec.topic, msg, rec.log_time)
+                    seen += 1
+                    continue
+                seen += 1
+            w.add(rec.topic, rec.data, rec.log_time, type_name=rec.type_name)
+    return out
+
+
+def test_the_value_comparison_catches_a_change_of_1e_9(tmp_path):
+    from cdpr_msgs_py.bag_compare import compare_bags
+    original = SPIRAL.with_suffix('.mcap')
+    same = _perturbed_copy(original, tmp_path / 'same.mcap', '/load_cells/tensions', 7,
+                           lambda m: None)
+    assert same.read_bytes() != original.read_bytes()        # another file name inside
+    assert compare_bags(original, same).differences == []
+
+    def nudge(msg):
+        msg.effort = [msg.effort[0], msg.effort[1] + 1e-9, *msg.effort[2:]]
+    changed = _perturbed_copy(original, tmp_path / 'changed.mcap', '/load_cells/tensions', 7,
+                              nudge)
+    result = compare_bags(original, changed)
+    assert result.count == 1, result.differences
+    assert result.differences[0].startswith('/load_cells/tensions[7].effort[1]: ')
+    assert 1e-11 < result.largest < 1e-9     # scaled by the ~40 N tension
