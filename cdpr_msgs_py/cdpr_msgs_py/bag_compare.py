@@ -74,7 +74,7 @@ class Comparison:
                      f'{scaled.flat[j]:.3g} > {self.tolerance:g})')
 
     def values(self, where: str, expected, actual) -> None:
-        """Compare two decoded values (message, dataclass, dict, list, array, scalar)."""
+        """Compare two decoded messages, dataclasses, dicts, lists, arrays or scalars."""
         import numpy as np
         if is_dataclass(expected) and not isinstance(expected, type):
             if type(actual).__name__ != type(expected).__name__:
@@ -101,8 +101,8 @@ class Comparison:
                 self.add(where, f'{expected!r} != {actual!r}')
         elif isinstance(expected, (list, tuple)):
             if not isinstance(actual, (list, tuple)) or len(actual) != len(expected):
-                self.add(where, f'length {len(expected)} != '
-                                f'{len(actual) if isinstance(actual, (list, tuple)) else actual!r}')
+                got = len(actual) if isinstance(actual, (list, tuple)) else repr(actual)
+                self.add(where, f'length {len(expected)} != {got}')
                 return
             if expected and all(isinstance(v, float) for v in expected) and \
                     all(isinstance(v, (float, int)) for v in actual):
