@@ -27,9 +27,9 @@ Beside ``<name>.mcap`` it writes ``<name>.yaml``: robot file, command, seed,
 protocol, noise settings and ``simulated: true``. These are not hardware data.
 The same command gives the same decoded values within 1e-12 on any machine and
 the same bytes where the numerics match (``docs/recordings.md``; every message
-is its exact CDR, see :mod:`cdpr_msgs_py.mcap_io`). ``cdpr_sim --regenerate SIDECAR.yaml ...`` (what
-``make recordings`` runs from the repository root) re-runs the command stored
-in each sidecar.
+is its exact CDR, see :mod:`cdpr_msgs_py.mcap_io`). ``cdpr_sim --regenerate
+SIDECAR.yaml ...`` (what ``make recordings`` runs from the repository root)
+re-runs the command stored in each sidecar.
 """
 from __future__ import annotations
 
