@@ -10,8 +10,8 @@ command decodes, on any machine, to the same values as the committed file
 within 1e-12 (every field of every message by topic and index, rosbags'
 decoder; ``|a - b| <= 1e-12 max(1, |a|)``, integers and strings exactly), and
 to the same bytes on a machine whose numerics match ``recordings/numerics.yaml``
-(the OpenBLAS kernel OpenBLAS picks for the CPU, and the numpy, scipy and numba
-versions of the machine that made them). Which kernel differs is what makes the
+(the OpenBLAS kernel OpenBLAS picks for the CPU, the CPU numba compiles for, and
+the numpy, scipy and numba versions of the machine that made them). Which kernel differs is what makes the
 bytes differ: the simulator's least-squares steps go through LAPACK, and
 OpenBLAS chooses its kernels by CPU (``OPENBLAS_CORETYPE=Haswell`` on this
 Intel Xeon reproduces an AMD EPYC's bytes-differ, values-agree case).
@@ -65,12 +65,23 @@ def openblas_cores() -> list[str]:
 
 
 def machine_numerics() -> dict:
-    """What decides the last bits of a regenerated recording on this machine."""
+    """
+    What decides the last bits of a regenerated recording on this machine.
+
+    The OpenBLAS kernels changed the bytes when forced to another CPU's; the CPU
+    numba compiles for did not (NUMBA_CPU_NAME=generic) for the recordings of
+    2026-12, but a kernel built with fastmath could: it is kept in, so bytes are
+    promised only where both match.
+    """
+    import os
+
+    import llvmlite.binding
     import numba
     import numpy
     import scipy
-    return {'openblas_cores': openblas_cores(), 'numpy': numpy.__version__,
-            'scipy': scipy.__version__, 'numba': numba.__version__}
+    return {'openblas_cores': openblas_cores(),
+            'numba_cpu': os.environ.get('NUMBA_CPU_NAME') or llvmlite.binding.get_host_cpu_name(),
+            'numpy': numpy.__version__, 'scipy': scipy.__version__, 'numba': numba.__version__}
 
 
 def recorded_numerics(recordings: Path = RECORDINGS) -> dict | None:
@@ -78,7 +89,7 @@ def recorded_numerics(recordings: Path = RECORDINGS) -> dict | None:
     if not path.is_file():
         return None
     data = yaml.safe_load(path.read_text()) or {}
-    return {k: data.get(k) for k in ('openblas_cores', 'numpy', 'scipy', 'numba')}
+    return {k: data.get(k) for k in ('openblas_cores', 'numba_cpu', 'numpy', 'scipy', 'numba')}
 
 
 def write_numerics(recordings: Path = RECORDINGS) -> Path:
