@@ -63,10 +63,10 @@ class RegistrationFit:
     ``names`` are the estimated parameters (:func:`cdpr_fk.registration.parameter_names`
     order), ``covariance`` (P, P) and ``std`` (P,) in their units (m, rad, s, ppm);
     ``std`` entries are NaN for a parameter the data cannot identify (listed in
-    ``unidentifiable``). ``samples`` matched estimates used, ``outliers`` of them rejected
-    (``outlier_mask`` over the matched ones), ``scale`` the robust residual scales
-    (position m, rotation rad or None), ``chi2_per_dof`` of the normalised inlier
-    residuals.
+    ``unidentifiable``). ``samples`` matched estimates used (``matched`` (N,) over the
+    input), ``outliers`` of them rejected (``outlier_mask`` over the matched ones),
+    ``scale`` the robust residual scales (position m, rotation rad or None),
+    ``chi2_per_dof`` of the normalised inlier residuals.
     """
 
     registration: Registration
@@ -81,6 +81,7 @@ class RegistrationFit:
     iterations: int
     converged: bool
     orientation_used: bool
+    matched: np.ndarray = None
     unidentifiable: list = field(default_factory=list)
     message: str = ''
 
@@ -395,4 +396,5 @@ def _result(problem, reg, names, valid, r_pos, r_rot, J, huber, outlier_threshol
         registration=reg, names=names, covariance=cov, std=std, samples=int(valid.sum()),
         outliers=int(out.sum()), outlier_mask=out[matched], scale=scales,
         chi2_per_dof=float(chi2_dof), iterations=iterations, converged=bool(converged),
-        orientation_used=bool(use_orientation), unidentifiable=unidentifiable, message=message)
+        orientation_used=bool(use_orientation), matched=valid.copy(),
+        unidentifiable=unidentifiable, message=message)

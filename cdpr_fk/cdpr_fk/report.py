@@ -82,7 +82,7 @@ def compute_errors(s: Samples) -> Errors:
                   length_mm=(s.est_lengths - s.true_lengths) * 1e3)
 
 
-def _stat(values, rms: bool = False) -> dict | None:
+def summary_stat(values, rms: bool = False) -> dict | None:
     """{mean, max} (and rms) of |values| over the finite entries; None when there are none."""
     v = np.abs(np.asarray(values, dtype=np.float64).ravel())
     v = v[np.isfinite(v)]
@@ -93,6 +93,9 @@ def _stat(values, rms: bool = False) -> dict | None:
         out['rms'] = float(np.sqrt(np.mean(v * v)))
     out['max'] = float(v.max())
     return out
+
+
+_stat = summary_stat
 
 
 def compute_summary(s: Samples, unmatched_fk: int = 0, unmatched_ground_truth: int = 0,
@@ -193,14 +196,15 @@ def write_figures(report_dir: str | Path, s: Samples) -> list[Path]:
     ax.legend(loc='upper right', fontsize=8)
     save(fig, 'position_error.png')
 
-    fig, axs = plt.subplots(3, 1, figsize=(8, 6), sharex=True)
-    for i, axn in enumerate(AXES):
-        axs[i].plot(t, e.orientation_deg[:, i], lw=0.8)
-        axs[i].set_ylabel(f'{axn} (deg)')
-        axs[i].grid(True, alpha=0.3)
-    axs[0].set_title('Orientation error (estimate - ground truth)')
-    axs[-1].set_xlabel('time (s)')
-    save(fig, 'orientation_error.png')
+    if np.isfinite(e.orientation_deg).any():        # not for a position-only tracker
+        fig, axs = plt.subplots(3, 1, figsize=(8, 6), sharex=True)
+        for i, axn in enumerate(AXES):
+            axs[i].plot(t, e.orientation_deg[:, i], lw=0.8)
+            axs[i].set_ylabel(f'{axn} (deg)')
+            axs[i].grid(True, alpha=0.3)
+        axs[0].set_title('Orientation error (estimate - ground truth)')
+        axs[-1].set_xlabel('time (s)')
+        save(fig, 'orientation_error.png')
 
     def per_cable(values, ylabel, title, filename):
         if not np.isfinite(values).any():
@@ -255,16 +259,64 @@ def format_table(summary: dict) -> str:
     if c is not None:
         lines.append(f"{'cable length (all)':<26}{f(c['mean'], 'mm'):>16}{'':>16}"
                      f"{f(c['max'], 'mm'):>16}")
+    lines.extend(_lab_lines(summary, f))
     return '\n'.join(lines)
 
 
-def write_report(report_dir: str | Path, s: Samples, summary: dict) -> dict:
-    """Write summary.json, samples.csv and the figures; returns {kind: path}."""
+def _lab_lines(summary: dict, f) -> list:
+    """Table lines of the lab ground truth, the twist and the dynamics model (when present)."""
+    lines = []
+    tracker = summary.get('tracker') or {}
+    if tracker.get('position_only'):
+        lines.append(f"{'orientation':<26}{'(position-only tracker: not scored)':>48}")
+    out = summary.get('outliers') or {}
+    if out.get('count'):
+        a = summary.get('position_error_all_samples_mm') or {}
+        lines.append(f"{'position, with outliers':<26}{f(a.get('mean'), 'mm'):>16}"
+                     f"{f(a.get('rms'), 'mm'):>16}{f(a.get('max'), 'mm'):>16}")
+        lines.append(f"outliers left out: {out['count']} (error > "
+                     f"{f(out.get('position_limit_mm'), 'mm')})")
+    tw = summary.get('twist_error')
+    if tw and tw.get('linear_mm_s'):
+        for key, label, unit in (('linear_mm_s', 'twist linear', 'mm/s'),
+                                 ('angular_rad_s', 'twist angular', 'rad/s')):
+            st = tw[key]
+            lines.append(f"{label:<26}{f(st['mean'], unit):>16}{f(st['rms'], unit):>16}"
+                         f"{f(st['max'], unit):>16}")
+    if summary.get('dynamics_model'):
+        lines.append(f"dynamics model (fk_node): {summary['dynamics_model']}")
+    reg = summary.get('registration') or {}
+    if reg.get('estimated'):
+        lines.append(f"registration estimated on {reg.get('fit_samples')} samples, errors above "
+                     f"on the {summary['samples']} after them"
+                     + (f": {reg['error']}" if reg.get('error') else ''))
+        for key in ('base_from_tracker', 'target_offset', 'clock_offset_s', 'clock_drift_ppm'):
+            v = reg[key]
+            std = v['std']
+            if std is None:
+                continue
+            vals = np.atleast_1d(v['value'])
+            stds = np.atleast_1d(np.array(std, dtype=float))
+            lines.append(f'  {key}: ' + ', '.join(f'{a:.6g} +- {b:.2g}'
+                                                  for a, b in zip(vals, stds)))
+        lines.extend(f'  warning: {w}' for w in reg.get('warnings') or [])
+    return lines
+
+
+def write_report(report_dir: str | Path, s: Samples, summary: dict,
+                 extra_figures: Sequence = ()) -> dict:
+    """
+    Write summary.json, samples.csv and the figures; returns {kind: path}.
+
+    ``extra_figures``: paths (or names in ``report_dir``) of figures written before
+    (covariance, registration, twist): listed with the others.
+    """
     report_dir = Path(report_dir)
     report_dir.mkdir(parents=True, exist_ok=True)
     paths: dict = {}
     paths['samples_csv'] = write_csv(report_dir / 'samples.csv', s)
     paths['figures'] = write_figures(report_dir, s) if s.n else []
+    paths['figures'] += [report_dir / Path(p).name for p in extra_figures if p]
     summary = dict(summary)
     summary['files'] = {'samples_csv': 'samples.csv',
                         'figures': [p.name for p in paths['figures']]}
@@ -395,6 +447,73 @@ def write_covariance_figure(report_dir: str | Path, stamps, est_poses, true_pose
     axs[2].set_ylim(0, 105)
     axs[2].legend(fontsize=7, loc='upper left')
     axs[2].grid(True, alpha=0.3, axis='y')
+    p = Path(report_dir) / filename
+    fig.tight_layout()
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p
+
+
+# ---------------------------------------------------------------------------
+# lab ground truth and twist figures
+def _pyplot():
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def write_registration_figure(report_dir: str | Path, stamps, errors_mm, fit_rows, outliers,
+                              title: str = '', filename: str = 'registration_residuals.png'
+                              ) -> Path | None:
+    """
+    Position error norm (mm, log scale) along time: fit half, scored half, outliers.
+
+    ``stamps`` (N,) s, ``errors_mm`` (N,), masks ``fit_rows`` and ``outliers`` (N,) of
+    the matched samples. None without samples.
+    """
+    t = np.asarray(stamps, dtype=float)
+    if t.size == 0:
+        return None
+    plt = _pyplot()
+    e = np.maximum(np.asarray(errors_mm, dtype=float), 1e-6)
+    fit, out = np.asarray(fit_rows, bool), np.asarray(outliers, bool)
+    t = t - t[0]
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    ax.semilogy(t[fit & ~out], e[fit & ~out], '.', ms=2, color='0.6', label='fit (first half)')
+    ax.semilogy(t[~fit & ~out], e[~fit & ~out], '.', ms=2, label='scored (second half)')
+    if out.any():
+        ax.semilogy(t[out], e[out], 'rx', ms=5, label=f'outliers, rejected ({int(out.sum())})')
+    ax.set_xlabel('time (s)')
+    ax.set_ylabel('|position error| (mm)')
+    ax.set_title(title or 'Position error after registration')
+    ax.grid(True, alpha=0.3, which='both')
+    ax.legend(loc='center right', fontsize=8, framealpha=0.9)
+    p = Path(report_dir) / filename
+    fig.tight_layout()
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p
+
+
+def write_twist_figure(report_dir: str | Path, stamps, est_twists, true_twists,
+                       filename: str = 'twist_error.png') -> Path | None:
+    """Twist error norms along time: linear (mm/s) and angular (rad/s); None without samples."""
+    t = np.asarray(stamps, dtype=float)
+    if t.size == 0:
+        return None
+    plt = _pyplot()
+    d = np.asarray(est_twists, float) - np.asarray(true_twists, float)
+    t = t - t[0]
+    fig, axs = plt.subplots(2, 1, figsize=(8, 4.5), sharex=True)
+    axs[0].plot(t, np.linalg.norm(d[:, :3], axis=1) * 1e3, lw=0.8)
+    axs[0].set_ylabel('|v error| (mm/s)')
+    axs[1].plot(t, np.linalg.norm(d[:, 3:], axis=1), lw=0.8)
+    axs[1].set_ylabel('|w error| (rad/s)')
+    axs[1].set_xlabel('time (s)')
+    axs[0].set_title('Twist error (platform_odometry - /laser_tracker/twist), base frame')
+    for ax in axs:
+        ax.grid(True, alpha=0.3)
     p = Path(report_dir) / filename
     fig.tight_layout()
     fig.savefig(p, dpi=110)

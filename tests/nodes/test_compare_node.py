@@ -157,7 +157,8 @@ def test_fewer_than_expected_samples_exit_nonzero_with_a_warning(tmp_path):
     with ros_environment() as env, ros_client() as (node, spin):
         proc = start_node('compare_node', [
             '--ros-args', '-r', '__ns:=/cdpr', '-p', f'report_dir:={tmp_path}',
-            '-p', 'expected_samples:=5', '-p', 'idle_timeout:=1.0'], env=env)
+            # idle_timeout counts from the start: long enough for the publishers to match
+            '-p', 'expected_samples:=5', '-p', 'idle_timeout:=4.0'], env=env)
         try:
             pubs = Publishers(node)
             _wait_matched(pubs.all(with_tensions=False), spin, proc)

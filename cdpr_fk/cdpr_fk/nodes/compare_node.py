@@ -1,21 +1,32 @@
 """
 compare_node (node name ``cdpr_compare``): score FK output against ground truth.
 
-Subscribes ``platform_pose`` / ``cable_tensions`` (relative: fk_node's
-output) and the ground truth ``/laser_tracker/pose`` (PoseStamped) and
-``/load_cells/tensions`` (JointState, effort by cable name); pairs them by
-``header.stamp`` within ``stamp_tolerance`` seconds. On shutdown (SIGINT), or
-by itself once ``expected_samples`` pose pairs are matched or nothing arrived
-for ``idle_timeout`` seconds, it writes ``summary.json``, ``samples.csv`` and
-PNG figures to ``report_dir`` and prints the error table. A report without
-matched samples has null errors and a warning line; with ``expected_samples``
-> 0 the node exits 2 when fewer pose pairs than that were matched.
+Subscribes ``platform_pose`` / ``cable_tensions`` /
+``platform_pose_with_covariance`` / ``platform_odometry`` (relative: fk_node's
+output), the ground truth ``/laser_tracker/pose`` (PoseStamped),
+``/laser_tracker/twist`` (TwistStamped, base frame) and
+``/load_cells/tensions`` (JointState, effort by cable name), and
+``/diagnostics`` (the ``dynamics model`` of fk_node's status). Each FK pose is
+compared with the tracker's truth interpolated to its stamp (exact stamps
+within ``stamp_tolerance`` as they are), through the ``registration.*``
+parameters (tracker frame, target offset, clock), which may be estimated
+(fitted on the first half, scored on the second): see
+:mod:`cdpr_fk.report_collector` and docs/lab_recordings.md.
 
-The scoring is in :mod:`cdpr_fk.report` (pure numpy); this is the adapter.
+It finishes, writes ``summary.json``, ``samples.csv`` and PNG figures to
+``report_dir`` and prints the error table on SIGINT, or by itself once
+``expected_samples`` FK poses have a truth, or once nothing arrived for
+``idle_timeout`` seconds (counted from the start: an empty bag or a wrong
+namespace finishes too). Exit codes: 0 report written; 2 fewer than
+``expected_samples`` matched (report written); 1 a bad parameter or robot
+file (one error line, no report) or a report that could not be written.
+A report without matched samples has null errors and a warning line.
+
+The scoring is in :mod:`cdpr_fk.report_collector` and :mod:`cdpr_fk.report`
+(pure numpy); this is the adapter.
 """
 from __future__ import annotations
 
-import bisect
 import os
 from pathlib import Path
 import sys
@@ -23,7 +34,11 @@ import tempfile
 import time
 
 from cdpr_fk import report
+from cdpr_fk.registration import GROUPS, Registration, RegistrationError
+from cdpr_fk.report_collector import Collector, LabSettings, write_extra_figures
 import numpy as np
+
+__all__ = ['Collector', 'LabSettings', 'lab_settings', 'main']
 
 NODE_NAME = 'cdpr_compare'
 DEFAULTS = {
@@ -32,9 +47,43 @@ DEFAULTS = {
     'robot_description': '',
     'expected_samples': 0,
     'idle_timeout': 0.0,
+    'max_gap': 0.05,
+    'outlier_threshold': 10.0,
+    'registration.base_from_tracker': [0.0] * 6,
+    'registration.target_offset': [0.0] * 3,
+    'registration.clock_offset': 0.0,
+    'registration.clock_drift': 0.0,
+    'registration.estimate': '',
+}
+DESCRIPTIONS = {
+    'stamp_tolerance': 'Max stamp difference of an exact pair (s). Default 1.0e-4',
+    'report_dir': 'Where summary.json, samples.csv, figures go (path). Default reports/latest',
+    'robot_description': 'Robot YAML (path); enables the cable-length error. Default empty = '
+                         'none',
+    'expected_samples': '>0: finish after this many FK poses have a truth, and exit 2 if fewer '
+                        'did (count). Default 0 = no expectation',
+    'idle_timeout': '>0: finish after this long without messages, counted from the start (s). '
+                    'Default 0.0 = never',
+    'max_gap': 'Tracker readings further apart bracket no estimate: a dropout (s). Default 0.05',
+    'outlier_threshold': 'A scored error above this many robust sigmas (and 0.1 mm) is an '
+                         'outlier: counted, left out of the errors (sigmas; 0 = none). '
+                         'Default 10.0',
+    'registration.base_from_tracker': 'Pose of the tracker frame in the base frame [x, y, z, '
+                                      'roll, pitch, yaw] (m, rad). Default identity',
+    'registration.target_offset': 'Tracker target on the platform [x, y, z] (m, platform '
+                                  'frame), or [x, y, z, roll, pitch, yaw] for a marker body. '
+                                  'Default zeros',
+    'registration.clock_offset': 'Truth stamp minus estimate stamp at the first estimate (s). '
+                                 'Default 0.0',
+    'registration.clock_drift': 'Rate error of the truth clock (ppm). Default 0.0',
+    'registration.estimate': 'Estimated, fitted on the first half and scored on the second: '
+                             'any of base_from_tracker, target_offset, clock_offset, '
+                             'clock_drift, or all (list or comma-separated). Default none',
 }
 #: After the expected pose pairs: how long to wait for their tension pairs (s).
 TENSION_GRACE_S = 1.0
+#: How often the matched count for ``expected_samples`` is recomputed (s).
+MATCH_CHECK_PERIOD_S = 0.5
 QUEUE_DEPTH = 1000
 #: Exit code when fewer than ``expected_samples`` pose pairs were matched.
 EXIT_TOO_FEW_SAMPLES = 2
@@ -73,182 +122,184 @@ def prepare_report_dir(path: str, warn=None) -> Path:
         return fallback
 
 
-class Collector:
-    """Pairs and stores samples (no ROS types beyond plain numbers)."""
+def lab_settings(values: dict) -> LabSettings:
+    """
+    Build the LabSettings of the parameter values (name -> value, DEFAULTS for the missing).
 
-    def __init__(self, stamp_tolerance_s: float, cable_names=None, model=None):
-        tol = int(round(max(0.0, float(stamp_tolerance_s)) * 1e9))
-        self.tol_ns = tol
-        self.poses = report.StampMatcher(tol)      # a = FK, b = ground truth
-        self.tensions = report.StampMatcher(tol)   # a = FK, b = load cells
-        self.pose_pairs: list[tuple[int, np.ndarray, np.ndarray]] = []
-        self.tension_pairs: dict[int, tuple[dict, dict]] = {}
-        self.cable_names = tuple(cable_names) if cable_names else None
-        self.model = model
-        self.counts = {'fk_pose': 0, 'fk_tensions': 0, 'gt_pose': 0, 'gt_tensions': 0}
-        self.covariances: dict[int, np.ndarray] = {}   # FK stamp -> (6, 6) published covariance
+    Raises ValueError with a message naming the parameter.
+    """
+    v = {**DEFAULTS, **values}
 
-    def _names(self, names) -> None:
-        if self.cable_names is None and names:
-            self.cable_names = tuple(names)
+    def number(name):
+        try:
+            x = float(v[name])
+        except (TypeError, ValueError):
+            raise ValueError(f'{name} must be a number, got {v[name]!r}') from None
+        if not np.isfinite(x):
+            raise ValueError(f'{name} must be finite, got {x}')
+        return x
 
-    def fk_pose(self, stamp_ns: int, pose: np.ndarray) -> None:
-        self.counts['fk_pose'] += 1
-        pair = self.poses.add_a(stamp_ns, (stamp_ns, pose))
-        if pair is not None:
-            self.pose_pairs.append((pair[0][0], pair[0][1], pair[1][1]))
-
-    def gt_pose(self, stamp_ns: int, pose: np.ndarray) -> None:
-        self.counts['gt_pose'] += 1
-        pair = self.poses.add_b(stamp_ns, (stamp_ns, pose))
-        if pair is not None:
-            self.pose_pairs.append((pair[0][0], pair[0][1], pair[1][1]))
-
-    def fk_tensions(self, stamp_ns: int, names, efforts) -> None:
-        self.counts['fk_tensions'] += 1
-        self._names(names)
-        pair = self.tensions.add_a(stamp_ns, (stamp_ns, dict(zip(names, efforts))))
-        if pair is not None:
-            self.tension_pairs[pair[0][0]] = (pair[0][1], pair[1][1])
-
-    def gt_tensions(self, stamp_ns: int, names, efforts) -> None:
-        self.counts['gt_tensions'] += 1
-        self._names(names)
-        pair = self.tensions.add_b(stamp_ns, (stamp_ns, dict(zip(names, efforts))))
-        if pair is not None:
-            self.tension_pairs[pair[0][0]] = (pair[0][1], pair[1][1])
-
-    @property
-    def samples_matched(self) -> int:
-        return len(self.pose_pairs)
-
-    def samples(self) -> report.Samples:
-        rows = sorted(self.pose_pairs, key=lambda r: r[0])
-        names = self.cable_names or ()
-        n, m = len(rows), len(names)
-        stamps = np.array([r[0] for r in rows], dtype=np.float64) * 1e-9
-        est = np.array([r[1] for r in rows]).reshape(n, 6)
-        tru = np.array([r[2] for r in rows]).reshape(n, 6)
-        est_t = np.full((n, m), np.nan)
-        tru_t = np.full((n, m), np.nan)
-        keys = sorted(self.tension_pairs)
-        for i, r in enumerate(rows):
-            k = self._find(keys, r[0])
-            if k is not None:
-                fk_t, gt_t = self.tension_pairs[k]
-                est_t[i] = [fk_t.get(c, np.nan) for c in names]
-                tru_t[i] = [gt_t.get(c, np.nan) for c in names]
-        est_l = tru_l = None
-        if self.model is not None and n:
-            est_l = np.array([self.model.elongated_lengths(p) for p in est])
-            tru_l = np.array([self.model.elongated_lengths(p) for p in tru])
-        return report.Samples(stamps=stamps, est_poses=est, true_poses=tru, cable_names=names,
-                              est_tensions=est_t, true_tensions=tru_t,
-                              est_lengths=est_l, true_lengths=tru_l)
-
-    # ---- platform_pose_with_covariance (issue 11): NEES against the ground truth
-    def fk_pose_covariance(self, stamp_ns: int, covariance: np.ndarray) -> None:
-        """Store a published covariance (6, 6); it is paired with the FK pose of its stamp."""
-        self.counts['fk_pose_covariance'] = self.counts.get('fk_pose_covariance', 0) + 1
-        self.covariances[int(stamp_ns)] = np.asarray(covariance, dtype=float).reshape(6, 6)
-
-    def covariance_samples(self):
-        """
-        (stamps s (K,), estimates (K, 6), truths (K, 6), covariances (K, 6, 6)) of the pairs.
-
-        Only the pose pairs whose FK stamp has a published covariance.
-        """
-        keys = sorted(self.covariances)
-        stamps, est, tru, covs = [], [], [], []
-        for stamp, e, t in sorted(self.pose_pairs, key=lambda r: r[0]):
-            k = self._find(keys, stamp) if keys else None
-            if k is not None:
-                stamps.append(stamp * 1e-9)
-                est.append(e)
-                tru.append(t)
-                covs.append(self.covariances[k])
-        return (np.array(stamps), np.array(est).reshape(-1, 6), np.array(tru).reshape(-1, 6),
-                np.array(covs).reshape(-1, 6, 6))
-
-    def covariance_summary(self) -> dict | None:
-        """NEES and sigma-ellipsoid scores (cdpr_fk.uncertainty), None without covariances."""
-        if not self.covariances:
-            return None
-        from cdpr_fk.uncertainty import covariance_summary
-        _, est, tru, covs = self.covariance_samples()
-        out = covariance_summary(est, tru, covs)
-        out['covariances_received'] = len(self.covariances)
-        return out
-
-    def write_covariance_figure(self, report_dir):
-        """Write covariance_nees.png if covariances arrived; its file name or None."""
-        if not self.covariances:
-            return None
-        stamps, est, tru, covs = self.covariance_samples()
-        p = report.write_covariance_figure(report_dir, stamps, est, tru, covs)
-        return None if p is None else p.name
-
-    def _find(self, keys, stamp):
-        i = bisect.bisect_left(keys, stamp - self.tol_ns)
-        best = None
-        while i < len(keys) and keys[i] <= stamp + self.tol_ns:
-            if best is None or abs(keys[i] - stamp) < abs(best - stamp):
-                best = keys[i]
-            i += 1
-        return best
-
-    def summary(self, extra: dict | None = None) -> dict:
-        s = self.samples()
-        info = {
-            'unmatched_fk_tensions': self.tensions.unmatched_a,
-            'unmatched_ground_truth_tensions': self.tensions.unmatched_b,
-            'messages_received': dict(self.counts),
-            'stamp_tolerance_s': self.tol_ns * 1e-9,
-        }
-        info['covariance'] = self.covariance_summary()
-        if extra:
-            info.update(extra)
-        return report.compute_summary(
-            s, unmatched_fk=self.poses.unmatched_a, unmatched_ground_truth=self.poses.unmatched_b,
-            load_cells_seen=self.counts['gt_tensions'] > 0, extra=info)
+    estimate = v['registration.estimate']
+    if isinstance(estimate, str):
+        estimate = [e for e in estimate.replace(',', ' ').split() if e]
+    estimate = [str(e).strip() for e in (estimate or []) if str(e).strip()]
+    if estimate == ['all']:
+        estimate = list(GROUPS)
+    unknown = [e for e in estimate if e not in GROUPS]
+    if unknown:
+        raise ValueError(f'registration.estimate: unknown {unknown} (known: '
+                         f'{", ".join(GROUPS)}, or all)')
+    try:
+        reg = Registration(list(v['registration.base_from_tracker']),
+                           list(v['registration.target_offset']),
+                           number('registration.clock_offset'),
+                           number('registration.clock_drift'))
+    except (RegistrationError, TypeError) as exc:
+        raise ValueError(f'registration.{exc}') from None
+    max_gap, threshold = number('max_gap'), number('outlier_threshold')
+    if max_gap <= 0:
+        raise ValueError(f'max_gap must be > 0 s, got {max_gap}')
+    if threshold < 0:
+        raise ValueError(f'outlier_threshold must be >= 0, got {threshold}')
+    return LabSettings(reg, tuple(estimate), max_gap, threshold)
 
 
-def _subscribe_covariance(node, col: Collector, qos_profile, touch) -> None:
-    """Subscribe platform_pose_with_covariance (relative) into ``col``."""
-    from geometry_msgs.msg import PoseWithCovarianceStamped
+def _status_value(msg, status_name: str, key: str):
+    """Value of ``key`` in the status ``status_name`` of a DiagnosticArray, or None."""
+    for status in msg.status:
+        if status.name == status_name or status.name.endswith(status_name):
+            for kv in status.values:
+                if kv.key == key:
+                    return kv.value
+    return None
+
+
+def _subscribe(node, col: Collector, qos_profile, touch, log) -> None:
+    """All subscriptions of compare_node, storing into ``col``."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import JointState
 
     from cdpr_msgs_py import conversions as conv
-    from cdpr_msgs_py import topics
+    from cdpr_msgs_py import motion, topics
+
+    def stamp(msg):
+        return conv.stamp_to_ns(msg.header.stamp)
+
+    def on_fk_pose(msg):
+        touch()
+        col.fk_pose(stamp(msg), conv.pose_stamped_to_array(msg))
+
+    def on_gt_pose(msg):
+        touch()
+        p, o = msg.pose.position, msg.pose.orientation
+        col.gt_tracker(stamp(msg), (p.x, p.y, p.z), (o.x, o.y, o.z, o.w))
+
+    def on_fk_tensions(msg):
+        touch()
+        col.fk_tensions(stamp(msg), list(msg.name), list(msg.effort))
+
+    def on_gt_tensions(msg):
+        touch()
+        if len(msg.effort) != len(msg.name):
+            log.warning('load-cell JointState with name/effort of different lengths ignored',
+                        throttle_duration_sec=5.0)
+            return
+        col.gt_tensions(stamp(msg), list(msg.name), list(msg.effort))
 
     def on_pose_covariance(msg):
         touch()
         _, cov = conv.pose_with_covariance_to_arrays(msg)
-        col.fk_pose_covariance(conv.stamp_to_ns(msg.header.stamp), cov)
+        col.fk_pose_covariance(stamp(msg), cov)
 
-    node.create_subscription(PoseWithCovarianceStamped, topics.PLATFORM_POSE_WITH_COVARIANCE,
-                             on_pose_covariance, qos_profile)
+    def on_odometry(msg):
+        touch()
+        pose, _ = conv.pose_with_covariance_to_arrays(msg)
+        col.fk_odometry(stamp(msg), pose, motion.twist_stamped_to_array(msg.twist))
+
+    def on_gt_twist(msg):
+        touch()
+        col.gt_twist(stamp(msg), motion.twist_stamped_to_array(msg))
+
+    def on_diagnostics(msg):
+        value = _status_value(msg, topics.FK_DIAGNOSTIC_NAME, 'dynamics model')
+        if value is not None:
+            col.dynamics_model(value)
+
+    for cls, topic, cb in (
+            (PoseStamped, topics.PLATFORM_POSE, on_fk_pose),
+            (JointState, topics.CABLE_TENSIONS, on_fk_tensions),
+            (PoseStamped, topics.LASER_TRACKER_POSE, on_gt_pose),
+            (JointState, topics.LOAD_CELLS_TENSIONS, on_gt_tensions),
+            (PoseWithCovarianceStamped, topics.PLATFORM_POSE_WITH_COVARIANCE,
+             on_pose_covariance),
+            (Odometry, topics.PLATFORM_ODOMETRY, on_odometry),
+            (TwistStamped, topics.LASER_TRACKER_TWIST, on_gt_twist)):
+        node.create_subscription(cls, topic, cb, qos_profile)
+    node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics, 10)
 
 
-def _add_covariance_figure(col: Collector, report_dir, summary: dict, log) -> None:
-    """Write the NEES figure into report_dir and name it in summary['covariance']."""
-    if summary.get('covariance') is None:
-        return
-    try:
-        Path(report_dir).mkdir(parents=True, exist_ok=True)
-        summary['covariance']['figure'] = col.write_covariance_figure(report_dir)
-    except Exception as exc:  # a figure must not cost the report
-        log.warning(f'covariance figure not written: {type(exc).__name__}: {exc}')
+def _declare(node) -> dict:
+    """Declare every parameter (with description and default); return their values."""
+    from rcl_interfaces.msg import ParameterDescriptor
+    for name, default in DEFAULTS.items():
+        node.declare_parameter(name, default, ParameterDescriptor(
+            description=DESCRIPTIONS[name],
+            dynamic_typing=name not in ('report_dir', 'robot_description')))
+    return {name: node.get_parameter(name).value for name in DEFAULTS}
+
+
+def _write(col: Collector, report_dir: Path, robot_path: str, expected: int, log) -> int:
+    """Write the report (falling back to a temp dir), print the table; return the exit code."""
+    summary = col.summary({'robot_description': robot_path or None})
+    if summary.get('covariance') is not None:
         summary['covariance']['figure'] = None
+    try:
+        report_dir.mkdir(parents=True, exist_ok=True)
+        extra = write_extra_figures(col, report_dir, warn=log.warning)
+        paths = report.write_report(report_dir, col.samples(), _name_covariance(summary, extra),
+                                    extra)
+    except OSError as exc:
+        fallback = Path(tempfile.mkdtemp(prefix='cdpr_compare_report_'))
+        print(f'[{NODE_NAME}] warning: writing the report to {report_dir} failed '
+              f'({exc.strerror or exc}); writing it to {fallback} instead', file=sys.stderr)
+        extra = write_extra_figures(col, fallback, warn=log.warning)
+        paths = report.write_report(fallback, col.samples(), _name_covariance(summary, extra),
+                                    extra)
+    print(report.format_table(summary), flush=True)
+    print(f'report: {paths["summary_json"]}', flush=True)
+    if paths['figures']:
+        print('figures: ' + ', '.join(str(p) for p in paths['figures']), flush=True)
+    note = (summary.get('tracker') or {}).get('orientation_note')
+    if note and 'while the estimated' in note:       # a constant placeholder quaternion
+        print(f'[{NODE_NAME}] warning: {note}', file=sys.stderr, flush=True)
+    reg = summary.get('registration') or {}
+    if reg.get('error'):
+        print(f"[{NODE_NAME}] warning: registration not estimated: {reg['error']}",
+              file=sys.stderr, flush=True)
+    for warning in reg.get('warnings') or []:
+        print(f'[{NODE_NAME}] warning: registration {warning}', file=sys.stderr, flush=True)
+    problem = sample_count_problem(col.samples_matched, expected, col.counts)
+    if problem:
+        # the context is shut down by now (SIGINT): rosout is gone, stderr is not
+        print(f'[{NODE_NAME}] warning: {problem}', file=sys.stderr, flush=True)
+    return EXIT_TOO_FEW_SAMPLES if expected > 0 and col.samples_matched < expected else 0
+
+
+def _name_covariance(summary: dict, figures) -> dict:
+    if summary.get('covariance') is not None:
+        names = [Path(p).name for p in figures]
+        summary['covariance']['figure'] = ('covariance_nees.png' if 'covariance_nees.png'
+                                           in names else None)
+    return summary
 
 
 def main(args=None) -> int:
     import rclpy
-    from geometry_msgs.msg import PoseStamped
     from rclpy.executors import ExternalShutdownException
-    from rcl_interfaces.msg import ParameterDescriptor
-    from sensor_msgs.msg import JointState
+    from rclpy.qos import QoSProfile
 
-    from cdpr_msgs_py import conversions as conv
     from cdpr_msgs_py import qos as cqos
     from cdpr_msgs_py import topics
 
@@ -259,35 +310,25 @@ def main(args=None) -> int:
         return 1
     node = rclpy.create_node(NODE_NAME)
     log = node.get_logger()
-    dyn = {'dynamic_typing': True}
-    P = ParameterDescriptor
-    node.declare_parameter('stamp_tolerance', DEFAULTS['stamp_tolerance'],
-                           P(description='Max stamp difference of a pair (s). Default 1.0e-4',
-                             **dyn))
-    node.declare_parameter('report_dir', DEFAULTS['report_dir'],
-                           P(description='Where summary.json, samples.csv, figures go (path). '
-                                         'Default reports/latest'))
-    node.declare_parameter('robot_description', DEFAULTS['robot_description'],
-                           P(description='Robot YAML (path); enables the cable-length error. '
-                                         'Default empty = none'))
-    node.declare_parameter('expected_samples', DEFAULTS['expected_samples'],
-                           P(description='>0: finish after this many matched pose pairs, and exit '
-                                         '2 if fewer were matched (count). Default 0 = no '
-                                         'expectation', **dyn))
-    node.declare_parameter('idle_timeout', DEFAULTS['idle_timeout'],
-                           P(description='>0: finish after this long without messages (s). '
-                                         'Default 0.0 = never', **dyn))
-    try:
-        tol = float(node.get_parameter('stamp_tolerance').value)
-        expected = int(node.get_parameter('expected_samples').value)
-        idle_timeout = float(node.get_parameter('idle_timeout').value)
-        robot_path = str(node.get_parameter('robot_description').value or '')
-        report_dir_param = str(node.get_parameter('report_dir').value or '')
-    except (TypeError, ValueError) as exc:
-        print(f'[{NODE_NAME}] error: bad parameter: {exc}', file=sys.stderr)
+
+    def fail(message: str) -> int:
+        print(f'[{NODE_NAME}] error: {message}', file=sys.stderr)
         node.destroy_node()
         rclpy.try_shutdown()
         return 1
+
+    try:
+        values = _declare(node)
+        tol = float(values['stamp_tolerance'])
+        expected = int(values['expected_samples'])
+        idle_timeout = float(values['idle_timeout'])
+        robot_path = str(values['robot_description'] or '')
+        report_dir_param = str(values['report_dir'] or '')
+        lab = lab_settings(values)
+    except (TypeError, ValueError) as exc:
+        return fail(f'bad parameter: {exc}')
+    except Exception as exc:      # rclpy's parameter exceptions: one line, not a traceback
+        return fail(f'bad parameter: {type(exc).__name__}: {exc}')
 
     model = None
     cable_names = None
@@ -299,51 +340,28 @@ def main(args=None) -> int:
             model = KinetostaticModel(robot)
             cable_names = robot.cable_names
         except Exception as exc:
-            print(f'[{NODE_NAME}] error: robot_description: {exc}', file=sys.stderr)
-            node.destroy_node()
-            rclpy.try_shutdown()
-            return 1
+            return fail(f'robot_description: {exc}')
     report_dir = prepare_report_dir(report_dir_param, warn=log.warning)
-    col = Collector(tol, cable_names, model)
-    state = {'last': None, 'reached': None, 'done': False}
+    col = Collector(tol, cable_names, model, lab)
+    # idle_timeout counts from the start: a bag that never plays finishes too
+    state = {'last': time.monotonic(), 'reached': None, 'done': False, 'checked': None}
 
     def touch():
         state['last'] = time.monotonic()
 
-    def on_fk_pose(msg: PoseStamped):
-        touch()
-        col.fk_pose(conv.stamp_to_ns(msg.header.stamp), conv.pose_stamped_to_array(msg))
-
-    def on_gt_pose(msg: PoseStamped):
-        touch()
-        col.gt_pose(conv.stamp_to_ns(msg.header.stamp), conv.pose_stamped_to_array(msg))
-
-    def on_fk_tensions(msg: JointState):
-        touch()
-        col.fk_tensions(conv.stamp_to_ns(msg.header.stamp), list(msg.name), list(msg.effort))
-
-    def on_gt_tensions(msg: JointState):
-        touch()
-        if len(msg.effort) != len(msg.name):
-            log.warning('load-cell JointState with name/effort of different lengths ignored',
-                        throttle_duration_sec=5.0)
-            return
-        col.gt_tensions(conv.stamp_to_ns(msg.header.stamp), list(msg.name), list(msg.effort))
-
-    from rclpy.qos import QoSProfile
     q = QoSProfile(history=cqos.OUTPUT.history, depth=QUEUE_DEPTH,
                    reliability=cqos.OUTPUT.reliability, durability=cqos.OUTPUT.durability)
-    node.create_subscription(PoseStamped, topics.PLATFORM_POSE, on_fk_pose, q)
-    node.create_subscription(JointState, topics.CABLE_TENSIONS, on_fk_tensions, q)
-    node.create_subscription(PoseStamped, topics.LASER_TRACKER_POSE, on_gt_pose, q)
-    node.create_subscription(JointState, topics.LOAD_CELLS_TENSIONS, on_gt_tensions, q)
-    _subscribe_covariance(node, col, q, touch)
+    _subscribe(node, col, q, touch, log)
 
     def check_done():
         now = time.monotonic()
-        if expected > 0 and col.samples_matched >= expected:
-            if state['reached'] is None:
+        # pairing counts cost O(messages): at most twice a second
+        if expected > 0 and state['reached'] is None and (
+                state['checked'] is None or now - state['checked'] >= MATCH_CHECK_PERIOD_S):
+            state['checked'] = now
+            if col.samples_matched >= expected:
                 state['reached'] = now
+        if state['reached'] is not None:
             tensions_expected = col.counts['gt_tensions'] > 0 or col.counts['fk_tensions'] > 0
             # covariances come on their own topic and may trail their poses
             covariances_pending = 0 < len(col.covariances) < expected
@@ -351,7 +369,7 @@ def main(args=None) -> int:
                  and not covariances_pending) or now - state['reached'] >= TENSION_GRACE_S):
                 log.info(f'{col.samples_matched} samples matched (expected_samples={expected})')
                 state['done'] = True
-        if idle_timeout > 0 and state['last'] is not None and now - state['last'] >= idle_timeout:
+        if idle_timeout > 0 and now - state['last'] >= idle_timeout:
             log.info(f'no message for {idle_timeout:g} s: finishing')
             state['done'] = True
 
@@ -365,28 +383,8 @@ def main(args=None) -> int:
             check_done()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    code = 0
     try:
-        summary = col.summary({'robot_description': robot_path or None})
-        _add_covariance_figure(col, report_dir, summary, log)
-        try:
-            paths = report.write_report(report_dir, col.samples(), summary)
-        except OSError as exc:
-            fallback = Path(tempfile.mkdtemp(prefix='cdpr_compare_report_'))
-            print(f'[{NODE_NAME}] warning: writing the report to {report_dir} failed '
-                  f'({exc.strerror or exc}); writing it to {fallback} instead', file=sys.stderr)
-            report_dir = fallback
-            paths = report.write_report(report_dir, col.samples(), summary)
-        print(report.format_table(summary), flush=True)
-        print(f'report: {paths["summary_json"]}', flush=True)
-        if paths['figures']:
-            print('figures: ' + ', '.join(str(p) for p in paths['figures']), flush=True)
-        problem = sample_count_problem(col.samples_matched, expected, col.counts)
-        if problem:
-            # the context is shut down by now (SIGINT): rosout is gone, stderr is not
-            print(f'[{NODE_NAME}] warning: {problem}', file=sys.stderr, flush=True)
-        if expected > 0 and col.samples_matched < expected:
-            code = EXIT_TOO_FEW_SAMPLES
+        code = _write(col, report_dir, robot_path, expected, log)
     except Exception as exc:
         print(f'[{NODE_NAME}] error: writing the report failed: '
               f'{exc.__class__.__name__}: {exc}', file=sys.stderr, flush=True)
