@@ -41,6 +41,8 @@ import sys
 import numpy as np
 import yaml
 
+from . import sim_lab
+
 PATHS = ('spiral', 'spiral-dense', 'static-poses', 'calibration-poses')
 PROTOCOLS = ('gravity', 'fixed_tension')
 DEFAULT_START_TIME = 1_700_000_000.0  # s, fixed so that files are reproducible
@@ -391,6 +393,7 @@ def parse_args(argv=None):
     ap.add_argument('--poses', type=int, default=40,
                     help='calibration-poses: number of random static poses (default 40)')
     ap.add_argument('--out', required=True, help='output .mcap path')
+    sim_lab.add_arguments(ap)
     return ap.parse_args(argv)
 
 
@@ -452,6 +455,8 @@ def main(argv=None) -> int:
                   file=sys.stderr)
             return 1
     command = 'cdpr_sim ' + ' '.join(shlex.quote(a) for a in argv_list)
+    if args.lab:
+        return sim_lab.run(args, robot, noise, tolerances, command)
     try:
         side = generate(robot, path=args.path, protocol=args.protocol, rate=args.rate,
                         seed=args.seed, noise=noise, out=args.out, n=args.n, speed=args.speed,
