@@ -344,7 +344,8 @@ def main(args=None) -> int:
     report_dir = prepare_report_dir(report_dir_param, warn=log.warning)
     col = Collector(tol, cable_names, model, lab)
     # idle_timeout counts from the start: a bag that never plays finishes too
-    state = {'last': time.monotonic(), 'reached': None, 'done': False, 'checked': None}
+    state = {'last': time.monotonic(), 'reached': None, 'done': False, 'checked': None,
+             'period': MATCH_CHECK_PERIOD_S}
 
     def touch():
         state['last'] = time.monotonic()
@@ -355,11 +356,14 @@ def main(args=None) -> int:
 
     def check_done():
         now = time.monotonic()
-        # pairing counts cost O(messages): at most twice a second
+        # the matched count costs O(messages): at most twice a second, and at most 10 % of
+        # the time (hours of 1 kHz data)
         if expected > 0 and state['reached'] is None and (
-                state['checked'] is None or now - state['checked'] >= MATCH_CHECK_PERIOD_S):
-            state['checked'] = now
-            if col.samples_matched >= expected:
+                state['checked'] is None or now - state['checked'] >= state['period']):
+            matched = col.samples_matched
+            state['checked'] = time.monotonic()
+            state['period'] = max(MATCH_CHECK_PERIOD_S, 10.0 * (state['checked'] - now))
+            if matched >= expected:
                 state['reached'] = now
         if state['reached'] is not None:
             tensions_expected = col.counts['gt_tensions'] > 0 or col.counts['fk_tensions'] > 0
