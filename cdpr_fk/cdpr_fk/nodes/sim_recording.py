@@ -41,7 +41,7 @@ import sys
 import numpy as np
 import yaml
 
-from . import sim_lab
+from . import sim_lab, sim_sensors
 
 PATHS = ('spiral', 'spiral-dense', 'static-poses', 'calibration-poses')
 PROTOCOLS = ('gravity', 'fixed_tension')
@@ -393,6 +393,7 @@ def parse_args(argv=None):
     ap.add_argument('--poses', type=int, default=40,
                     help='calibration-poses: number of random static poses (default 40)')
     ap.add_argument('--out', required=True, help='output .mcap path')
+    sim_sensors.add_arguments(ap)
     sim_lab.add_arguments(ap)
     return ap.parse_args(argv)
 
@@ -455,6 +456,8 @@ def main(argv=None) -> int:
                   file=sys.stderr)
             return 1
     command = 'cdpr_sim ' + ' '.join(shlex.quote(a) for a in argv_list)
+    if sim_sensors.requested(args):
+        return sim_sensors.main(args, robot, noise, tolerances, command)
     if args.lab:
         return sim_lab.run(args, robot, noise, tolerances, command)
     try:
