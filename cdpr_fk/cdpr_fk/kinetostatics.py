@@ -38,6 +38,8 @@ from .pulleys import (  # noqa: F401
     pulley_states)
 from .robot import Robot
 from .rotation import angular_velocity_map, rotation_and_derivatives, rotation_matrix  # noqa: F401
+from .status import STABILITY_PIVOT_MIN
+from .stiffness import stability_code, stiffness_into, stiffness_work_size
 
 POSE_SIZE = 6
 
@@ -335,3 +337,47 @@ class KinetostaticModel:
         and order of magnitude are meaningful.
         """
         return float(np.linalg.eigvalsh(self.energy_hessian(pose, undeformed_lengths, wrench))[0])
+
+    def stiffness_matrix(self, pose, tensions, undeformed_lengths, wrench=None) -> np.ndarray:
+        """
+        Energy Hessian at fixed undeformed lengths, analytic, (6, 6), at an equilibrium.
+
+        From the residual Jacobian with the tensions eliminated
+        (:func:`cdpr_fk.stiffness.stiffness_into`): the same matrix as
+        :meth:`energy_hessian` (finite differences) where (pose, tensions)
+        solve the model for these lengths and this wrench; pose coordinates
+        [x, y, z, phi, theta, psi] (N/m, N/rad, N m/rad^2). NaN if the
+        tension block is singular.
+        """
+        pose = np.ascontiguousarray(pose, dtype=float)
+        J = self.residuals_and_jacobian(pose, tensions, undeformed_lengths, wrench)[1]
+        H = np.empty((6, 6))
+        if not stiffness_into(J, pose, self.params, np.empty(stiffness_work_size(self.num_cables)),
+                              H):
+            H[:] = np.nan
+        return H
+
+    def instability(self, pose, tensions, undeformed_lengths, wrench=None) -> tuple[str, float]:
+        """
+        Why an equilibrium is refused by the stability gate: ('' if stable and upright, ...).
+
+        The gate of the compiled entries (:func:`cdpr_fk.stiffness.stability_code`):
+        flipped (the platform's z axis points down), or an energy Hessian
+        (:meth:`stiffness_matrix`) that is not positive definite. Returns the
+        reason (one sentence with the value, '' when it passes) and the
+        smallest eigenvalue of the Hessian (nan when it passes: not computed).
+        """
+        pose = np.ascontiguousarray(pose, dtype=float)
+        J = self.residuals_and_jacobian(pose, tensions, undeformed_lengths, wrench)[1]
+        code, value = stability_code(J, pose, self.params, STABILITY_PIVOT_MIN,
+                                     np.empty(stiffness_work_size(self.num_cables)))
+        if code == 0:
+            return '', float('nan')
+        H = self.stiffness_matrix(pose, tensions, undeformed_lengths, wrench)
+        eig = float(np.linalg.eigvalsh(H)[0]) if np.isfinite(H).all() else float('nan')
+        if code == 1:
+            return (f"flipped: the platform's z axis points down (R[2,2] = {value:.3f}, "
+                    f'roll {np.degrees(pose[3]):.1f} deg, pitch {np.degrees(pose[4]):.1f} deg)',
+                    eig)
+        return (f'unstable equilibrium: the energy Hessian is not positive definite (smallest '
+                f'eigenvalue {eig:.4g} in pose coordinates N/m, N/rad, N m/rad^2)', eig)

@@ -19,8 +19,8 @@ from .rotation import angular_velocity_map_into, rotation_into
 # cdpr_fk.rotation's): the machine code is then that of a kernel written out by hand,
 # which a call to the compiled helper is not, to the last bit, inside the fastmath
 # callers of the UFKNN.
-_rotation_inline = njit(inline='always')(rotation_into.py_func)
-_angular_velocity_map_inline = njit(inline='always')(angular_velocity_map_into.py_func)
+rotation_inline = njit(inline='always')(rotation_into.py_func)
+angular_velocity_map_inline = njit(inline='always')(angular_velocity_map_into.py_func)
 
 
 #: The residual kernel's scratch memory, one float64 buffer of MODEL_WORK_SIZE
@@ -120,8 +120,8 @@ def evaluate_kernel_work(pose, t, lengths_hat, wrench_n, use_com, params, want_j
     R, dF_dp, dF_dw, dM_dp, dM_dw, E, dFE, dTE, dtau, force, torque, rb, u, mo, we3, cm, nv, qv = (
         model_work_views(work))
     angles = pose[3:6]
-    _rotation_inline(angles, R)
-    _angular_velocity_map_inline(angles, E)
+    rotation_inline(angles, R)
+    angular_velocity_map_inline(angles, E)
     # the accumulators start at zero; every other view is written before it is read
     force[:] = 0.0
     torque[:] = 0.0

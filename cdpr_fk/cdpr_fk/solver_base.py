@@ -1,41 +1,33 @@
 """
 The shared base of every forward solver: result type, interface, input checks.
 
-:class:`FKResult`, :class:`Solver`, :func:`make_result`, :func:`invalid_input`,
-:func:`initial_tensions`, the acceptance constants and the small compiled
-helpers they use. Below both :mod:`cdpr_fk.solvers` (newton, lsq, cold
-start) and :mod:`cdpr_fk.ufknn`; it imports only :mod:`cdpr_fk.kinetostatics`,
-so the solver modules import downward and never each other in a cycle.
+:class:`Solver`, :class:`FusedSolver`, :class:`PackedArrays`,
+:func:`invalid_input`, :func:`initial_tensions`; re-exported from the modules
+below them: :class:`FKResult` and :func:`make_result` (:mod:`cdpr_fk.fk_result`),
+the output buffer and its compiled checks (:mod:`cdpr_fk.fused_output`), the
+status table and acceptance constants (:mod:`cdpr_fk.status`). Below both
+:mod:`cdpr_fk.solvers` (newton, lsq, cold start) and :mod:`cdpr_fk.ufknn`; it
+imports only the model and those modules, so the solver modules import
+downward and never each other in a cycle.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-import math
 import time
 
 from numba import njit
 import numpy as np
 
-from .kinetostatics import first_degenerate_pulley, KinetostaticModel
-
-#: Loss at or below which a solve counts as converged. Loss 1e-12 bounds the
-#: length residuals by r * 1e-6 = 0.4 um and the wrench residuals by
-#: 1e-6 m_E g / sqrt(mu) = 1e-5 N (CRAFT-like robot): two to three orders of
-#: magnitude below the 0.01 mm / 0.01 N accuracy targets.
-DEFAULT_ACCEPT_LOSS = 1e-12
-
-#: Largest cable strain t / (E_0 A_0) of an acceptable solution. Steel and
-#: polymer cables leave their linear elastic range well below 5 %.
-MAX_STRAIN = 0.05
-
-#: Outcome codes of the fused entries (:meth:`Solver.solve_into`), index = code;
-#: the names are those of :attr:`FKResult.status`. Precedence (first that applies):
-#: invalid_input, non_finite, degenerate_pulley, not_converged, slack, overstretched.
-STATUS_NAMES = ('ok', 'invalid_input', 'non_finite', 'not_converged', 'slack', 'overstretched',
-                'degenerate_pulley')
-STATUS_OK = 0
-STATUS_INVALID_INPUT = 1
-STATUS_DEGENERATE_PULLEY = 6
+# The result type, the output buffer and the status table live in modules of their own
+# and are re-exported: every name stays importable from cdpr_fk.solver_base.
+from .fk_result import _finite_taut_plausible, FKResult, make_result  # noqa: F401
+from .fused_output import (  # noqa: F401
+    _finite, _positive_and_finite, finish_output, finish_work_size, message_input_ok,
+    OUT_STATUS, output_size, output_tail, write_invalid_output)
+from .kinetostatics import KinetostaticModel
+from .status import (  # noqa: F401
+    DEFAULT_ACCEPT_LOSS, MAX_STRAIN, STABILITY_PIVOT_MIN, STATUS_DEGENERATE_PULLEY,
+    STATUS_INVALID_INPUT, STATUS_NAMES, STATUS_NON_FINITE, STATUS_NOT_CONVERGED, STATUS_OK,
+    STATUS_OVERSTRETCHED, STATUS_SLACK, STATUS_UNSTABLE)
 
 
 def as_length_array(undeformed_lengths) -> np.ndarray:
@@ -50,228 +42,6 @@ def as_length_array(undeformed_lengths) -> np.ndarray:
     return la if la.flags.writeable else la.copy()
 
 
-def output_size(num_cables: int) -> int:
-    """
-    Length of a solver's output buffer (:attr:`Solver.out`) for m cables.
-
-    Layout, n = m + 6: y = [pose (6), tensions (m)] at [0, n), the residuals
-    at [n, 2n), the elongated lengths (m, m) at [2n, 2n + m), then the loss,
-    the iterations, the status code and the accepted steps (UFKNN) or 0.
-    """
-    return 3 * num_cables + 16
-
-
-@dataclass(eq=False)
-class FKResult:
-    """
-    Outcome of one forward geometrico-static solve (any solver).
-
-    Attributes
-    ----------
-    pose : array, shape (6,)
-        [x, y, z, phi, theta, psi] of P in the base frame, m and rad.
-    tensions : array, shape (m,)
-        Cable tensions, N.
-    iterations : int
-        Solver iterations (function evaluations for ``lsq``).
-    loss : float
-        Final loss, eq. (10).
-    converged : bool
-        loss at most the solver's threshold.
-    residuals : array, shape (m+6,)
-        The model's dimensionless residuals at the solution.
-    min_hessian_eigenvalue : float
-        Smallest eigenvalue of the energy Hessian (> 0: stable); nan if not computed.
-
-    Derived (properties): ``elongated_lengths`` (m,) m; ``length_residuals``
-    (m,) m = l_hat - xi(s, t); ``wrench_residuals`` (6,) N and N m = w_e - W t;
-    ``slack``, ``below_min``, ``above_max`` (m,) bool; ``max_strain``;
-    ``taut``, ``finite``, ``plausible``, ``status``. ``acceptable`` (converged,
-    finite, taut and plausible: the only results a node publishes) is computed
-    at construction.
-
-    """
-
-    pose: np.ndarray
-    tensions: np.ndarray
-    iterations: int
-    loss: float
-    converged: bool
-    residuals: np.ndarray
-    undeformed_lengths: np.ndarray = field(repr=False)
-    model: KinetostaticModel = field(repr=False)
-    solve_time: float = 0.0
-    solver: str = ''
-    message: str = ''
-    min_hessian_eigenvalue: float = float('nan')
-    acceptable: bool = field(init=False)
-    #: Index of the first cable whose pulley geometry is degenerate at ``pose``, -1 if none.
-    degenerate_cable: int = field(init=False)
-
-    def __post_init__(self):
-        # Computed once, in compiled code: this is checked for every message at 1 kHz.
-        self.acceptable = bool(self.converged) and _finite_taut_plausible(
-            self.pose, self.tensions, self.model.axial_stiffness, MAX_STRAIN)
-        self._check_pulleys()
-
-    def _check_pulleys(self) -> None:
-        # A pose whose anchor point is inside or on the axis of a pulley: the model
-        # clamps there, so such a "solution" is not one (status degenerate_pulley).
-        # (compiled; a NaN pose is not degenerate)
-        self.degenerate_cable = self.model.first_degenerate_cable(self.pose)
-        if self.degenerate_cable >= 0:
-            self.acceptable = False
-            self.message += (f'; degenerate pulley geometry at cable '
-                             f'{self.model.robot.cable_names[self.degenerate_cable]} '
-                             '(anchor point within 2 pulley radii of the pulley centre, '
-                             'or on the swivel axis)')
-
-    @classmethod
-    def from_output(cls, model: KinetostaticModel, out: np.ndarray, undeformed_lengths,
-                    solver: str, accept_loss: float, solve_time: float,
-                    message: str = '') -> 'FKResult':
-        """
-        Build a result from a fused entry's output buffer (see :func:`output_size`).
-
-        One copy of the buffer (pose, tensions and residuals are views of it);
-        ``acceptable`` is the status code the compiled entry computed, the same
-        test as :meth:`__post_init__` (a test checks that they agree).
-        """
-        m = model.num_cables
-        n = m + 6
-        c = out.copy()
-        tail = 2 * n + m
-        loss, iterations, status = c[tail:tail + 3].tolist()
-        converged = status != STATUS_INVALID_INPUT and loss <= accept_loss
-        if not message:
-            message = 'converged' if converged else 'loss above threshold'
-        result = object.__new__(cls)
-        result.__dict__ = {
-            'pose': c[:6], 'tensions': c[6:n], 'iterations': int(iterations), 'loss': loss,
-            'converged': converged, 'residuals': c[n:2 * n],
-            'undeformed_lengths': undeformed_lengths, 'model': model, 'solve_time': solve_time,
-            'solver': solver, 'message': message, 'min_hessian_eigenvalue': math.nan,
-            'acceptable': status == STATUS_OK}
-        result._check_pulleys()
-        return result
-
-    @property
-    def length_residuals(self) -> np.ndarray:
-        return self.residuals[:self.model.num_cables] * self.model.r
-
-    @property
-    def wrench_residuals(self) -> np.ndarray:
-        return self.model.split_residuals(self.residuals)[1]
-
-    @property
-    def elongated_lengths(self) -> np.ndarray:
-        """l_i(s) (eq. 7), from xi = l_hat - length residual and eq. 3 (no second IK)."""
-        with np.errstate(all='ignore'):
-            return ((self.undeformed_lengths - self.length_residuals)
-                    * (1.0 + self.tensions / self.model.axial_stiffness))
-
-    @property
-    def slack(self) -> np.ndarray:
-        return self.tensions < 0.0
-
-    @property
-    def below_min(self) -> np.ndarray:
-        return self.tensions < self.model.robot.tension_min
-
-    @property
-    def above_max(self) -> np.ndarray:
-        return self.tensions > self.model.robot.tension_max
-
-    @property
-    def max_strain(self) -> float:
-        with np.errstate(all='ignore'):
-            strain = float(np.max(self.tensions / self.model.axial_stiffness, initial=0.0))
-        return strain if np.isfinite(strain) else float('inf')
-
-    @property
-    def taut(self) -> bool:
-        """No cable is slack (every tension >= 0)."""
-        return bool(self.tensions.min(initial=0.0) >= 0.0) and not np.isnan(self.tensions).any()
-
-    @property
-    def finite(self) -> bool:
-        return bool(np.isfinite(self.pose).all() and np.isfinite(self.tensions).all())
-
-    @property
-    def plausible(self) -> bool:
-        """
-        Cable strains t / (E_0 A_0) at most :data:`MAX_STRAIN`.
-
-        A converged solution may need cables stretched far beyond any real
-        cable's elastic range (e.g. lengths far too short for the frame); the
-        massless linear-elastic model means nothing there.
-        """
-        return self.max_strain <= MAX_STRAIN
-
-    @property
-    def status(self) -> str:
-        """
-        Return one word for diagnostics.
-
-        One of ok, invalid_input, non_finite, degenerate_pulley, not_converged,
-        slack or overstretched.
-        """
-        if self.message.startswith('invalid input'):
-            return 'invalid_input'
-        if not self.finite:
-            return 'non_finite'
-        if self.degenerate_cable >= 0:
-            return 'degenerate_pulley'
-        if not self.converged:
-            return 'not_converged'
-        if not self.taut:
-            return 'slack'
-        if not self.plausible:
-            return 'overstretched'
-        return 'ok'
-
-
-@njit(cache=True)
-def _finite_taut_plausible(pose, tensions, axial_stiffness, max_strain):
-    """
-    Every pose and tension finite, every tension >= 0, every strain <= max_strain.
-
-    (A NaN fails every comparison, so it is caught by the tension tests.)
-    """
-    if tensions.size == 0:
-        return False
-    for k in range(pose.size):
-        if not math.isfinite(pose[k]):
-            return False
-    for i in range(tensions.size):
-        if not (tensions[i] >= 0.0 and tensions[i] <= max_strain * axial_stiffness[i]):
-            return False
-    return True
-
-
-def make_result(model: KinetostaticModel, pose, tensions, undeformed_lengths, wrench,
-                iterations: int, started: float, solver: str, accept_loss: float,
-                message: str = '', residuals: np.ndarray | None = None,
-                loss: float | None = None) -> FKResult:
-    """Assemble an :class:`FKResult` from a solution (residuals and loss computed if not given)."""
-    pose = np.asarray(pose, dtype=float)
-    tensions = np.asarray(tensions, dtype=float)
-    if residuals is None:
-        with np.errstate(all='ignore'):
-            residuals = model.residuals(pose, tensions, undeformed_lengths, wrench)
-    if loss is None:
-        loss = float(residuals @ residuals)
-    if loss != loss:      # NaN
-        loss = float('inf')
-    converged = loss <= accept_loss
-    if not message:
-        message = 'converged' if converged else 'loss above threshold'
-    return FKResult(pose=pose, tensions=tensions, iterations=int(iterations), loss=loss,
-                    converged=converged, residuals=residuals,
-                    undeformed_lengths=undeformed_lengths, model=model,
-                    solve_time=time.perf_counter() - started, solver=solver, message=message)
-
-
 def initial_tensions(model: KinetostaticModel, pose, wrench=None) -> np.ndarray:
     """
     Guess the tensions at a pose: least-squares solution of W t = w_e.
@@ -283,82 +53,6 @@ def initial_tensions(model: KinetostaticModel, pose, wrench=None) -> np.ndarray:
     w = model.gravity_wrench(pose) if wrench is None else np.asarray(wrench, float)
     t = np.linalg.lstsq(W, model.normalized_wrench(w), rcond=None)[0]
     return np.clip(t, model.robot.tension_min, model.robot.tension_max)
-
-
-@njit(cache=True)
-def _positive_and_finite(values):
-    for v in values:
-        if not (v > 0.0 and v < math.inf):     # NaN fails both
-            return False
-    return True
-
-
-@njit(cache=True)
-def _finite(values):
-    for v in values:
-        if not math.isfinite(v):
-            return False
-    return True
-
-
-@njit(cache=True)
-def message_input_ok(lengths_hat, wrench, has_wrench, num_cables):
-    """
-    Check one message in compiled code: as :func:`invalid_input` returning ''.
-
-    m lengths, each finite and > 0; if ``has_wrench``, 6 finite wrench values.
-    """
-    if lengths_hat.size != num_cables or not _positive_and_finite(lengths_hat):
-        return False
-    return not has_wrench or (wrench.size == 6 and _finite(wrench))
-
-
-@njit(cache=True)
-def finish_output(out, lengths_hat, axial_stiffness, r, loss, iterations, steps, accept_loss,
-                  max_strain, params):
-    """
-    Write the loss, iterations, status code and elongated lengths into ``out``.
-
-    ``out`` (:func:`output_size`) holds y and the residuals already. The status
-    code follows :attr:`FKResult.status` (non-finite, degenerate pulley, not converged,
-    slack, overstretched); 0 is exactly :attr:`FKResult.acceptable`. Elongated
-    lengths (m) are l_i = (l_hat - r res_i) (1 + t_i / (E_0 A_0)_i), eq. 3.
-    Returns the status code.
-    """
-    m = lengths_hat.size
-    n = m + 6
-    tail = 2 * n + m
-    if loss != loss:
-        loss = math.inf
-    finite = True
-    for k in range(n):
-        if not math.isfinite(out[k]):
-            finite = False
-    status = 0
-    if not finite:
-        status = 2
-    elif first_degenerate_pulley(out[:6], params) > 0:
-        status = STATUS_DEGENERATE_PULLEY
-    elif not loss <= accept_loss:
-        status = 3
-    else:
-        for i in range(m):
-            if not out[6 + i] >= 0.0:
-                status = 4
-                break
-        if status == 0:
-            for i in range(m):
-                if not out[6 + i] <= max_strain * axial_stiffness[i]:
-                    status = 5
-                    break
-    for i in range(m):
-        out[2 * n + i] = ((lengths_hat[i] - out[n + i] * r)
-                          * (1.0 + out[6 + i] / axial_stiffness[i]))
-    out[tail] = loss
-    out[tail + 1] = iterations
-    out[tail + 2] = status
-    out[tail + 3] = steps
-    return status
 
 
 class PackedArrays:
@@ -526,11 +220,9 @@ class Solver:
         out[n:2 * n] = result.residuals
         with np.errstate(all='ignore'):
             out[2 * n:2 * n + m] = result.elongated_lengths
-        out[2 * n + m] = result.loss
-        out[2 * n + m + 1] = result.iterations
         code = STATUS_NAMES.index(result.status) if not result.acceptable else STATUS_OK
-        out[2 * n + m + 2] = code
-        out[2 * n + m + 3] = 0.0
+        tail = output_tail(m)
+        out[tail:tail + 4] = (result.loss, result.iterations, code, 0.0)
         return code
 
     def result_from_output(self, undeformed_lengths, wrench=None,
@@ -569,11 +261,7 @@ class FusedSolver(Solver):
 
     def _invalid(self) -> int:
         """Mark :attr:`out` as an invalid input found in Python (shape, not values)."""
-        m = self.model.num_cables
-        tail = 2 * (m + 6) + m
-        self.out[:] = np.nan
-        self.out[tail:tail + 4] = (np.inf, 0.0, STATUS_INVALID_INPUT, 0.0)
-        return STATUS_INVALID_INPUT
+        return write_invalid_output(self.out, self.model.num_cables)
 
     def _fused(self, lengths, wrench) -> int:
         if wrench is None:
@@ -605,16 +293,16 @@ class FusedSolver(Solver):
         if status == STATUS_INVALID_INPUT:
             return self.result_from_output(la, wrench, time.perf_counter() - started)
         return FKResult.from_output(self.model, self.out, la, self.name, self.accept_loss,
-                                    time.perf_counter() - started)
+                                    time.perf_counter() - started, wrench=wrench)
 
     def result_from_output(self, undeformed_lengths, wrench=None,
                            solve_time: float = 0.0) -> FKResult:
         m = self.model.num_cables
-        if self.out[2 * (m + 6) + m + 2] == STATUS_INVALID_INPUT:
+        if self.out[output_tail(m) + OUT_STATUS] == STATUS_INVALID_INPUT:
             la = as_length_array(undeformed_lengths)
             problem = invalid_input(self.model, la, wrench)
             return FKResult.from_output(self.model, self.out, np.full(m, np.nan), self.name,
                                         self.accept_loss, solve_time,
                                         message=f'invalid input: {problem}')
         return FKResult.from_output(self.model, self.out, undeformed_lengths, self.name,
-                                    self.accept_loss, solve_time)
+                                    self.accept_loss, solve_time, wrench=wrench)

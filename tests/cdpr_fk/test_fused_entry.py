@@ -14,7 +14,8 @@ from cdpr_fk.kinetostatics import KinetostaticModel
 from cdpr_fk.robot import load_robot, packaged_robot_path
 from cdpr_fk.simulation import densify, simulate_path, spiral_path
 from cdpr_fk.solver_base import (
-    MAX_STRAIN, STATUS_NAMES, FKResult, finish_output, invalid_input, output_size)
+    MAX_STRAIN, STATUS_NAMES, FKResult, finish_output, finish_work_size, invalid_input,
+    output_size)
 from cdpr_fk.solvers import make_solver
 from cdpr_fk.ufknn import UFKNN
 
@@ -114,8 +115,14 @@ def test_sgd_iterations_equal_the_paper_update_in_numpy(craft):
 
 @pytest.mark.parametrize('name', ['ufknn', 'newton', 'lsq'])
 def test_fused_entry_matches_solve_and_the_model(craft, name):
-    """solve_into and solve in lockstep agree; residuals, elongated lengths and status
-    agree with the model's numpy path and the FKResult built by make_result."""
+    """
+    solve_into finds the simulator's pose; its buffer agrees with the model's numpy path.
+
+    Truth: the simulator's poses and tensions (the inverse problem, not a forward
+    solver). The residuals, elongated lengths and status of the buffer agree with
+    the model's numpy path and the FKResult built by make_result; solve() run in
+    lockstep on a second solver returns the same buffer through FKResult.from_output.
+    """
     from cdpr_fk.solver_base import make_result
     mdl, truth = craft
     fused, plain = make_solver(name, mdl), make_solver(name, mdl)
@@ -128,7 +135,10 @@ def test_fused_entry_matches_solve_and_the_model(craft, name):
         status = fused.solve_into(la)
         res = plain.solve(la)
         out = fused.out
-        assert np.array_equal(out[:6], res.pose) and np.array_equal(out[6:n], res.tensions)
+        assert status == 0
+        np.testing.assert_allclose(out[:6], truth.poses[k], rtol=0, atol=1e-6)
+        np.testing.assert_allclose(out[6:n], truth.tensions[k], rtol=0, atol=1e-3)
+        assert np.array_equal(out[:n], np.r_[res.pose, res.tensions]) and res.acceptable
         ref = make_result(mdl, out[:6].copy(), out[6:n].copy(), la, None, 0, 0.0, name,
                           fused.accept_loss)
         assert np.abs(out[n:2 * n] - ref.residuals).max() <= 1e-12
@@ -178,14 +188,17 @@ def test_status_code_follows_the_fkresult_properties(robot_name):
                 'overstretched': np.r_[base_t[:-1], MAX_STRAIN * ea[-1] * (1 + 1e-12)],
                 'at_limit': np.r_[base_t[:-1], MAX_STRAIN * ea[-1]],
                 'zero': np.r_[0.0, base_t[1:]], 'nan': np.r_[np.nan, base_t[1:]]}
+    wrench_n, use_com = mdl.wrench_input(None)
+    work = np.empty(finish_work_size(m))
     for loss in (1e-15, 1e-12, 2e-12, np.nan):
         for tensions in variants.values():
             out = np.zeros(output_size(m))
             out[:6] = rng.normal(size=6) * 0.1
             out[6:n] = tensions
             out[n:2 * n] = rng.normal(size=n) * 1e-7
+            jac = mdl.residuals_and_jacobian(out[:6], np.nan_to_num(out[6:n]), la)[1]
             status = finish_output(out, la, ea, mdl.r, loss, 3, 1, 1e-12, MAX_STRAIN,
-                                   mdl.params)
+                                   mdl.params, jac, True, wrench_n, use_com, work)
             ref = FKResult(pose=out[:6].copy(), tensions=out[6:n].copy(), iterations=3,
                            loss=float('inf') if np.isnan(loss) else loss,
                            converged=bool(loss <= 1e-12), residuals=out[n:2 * n].copy(),
@@ -202,7 +215,8 @@ def test_status_code_follows_the_fkresult_properties(robot_name):
         out = np.zeros(output_size(m))
         out[:3] = mdl.exit_points[0] - mdl.anchor_points[0]
         out[6:n] = base_t
-        status = finish_output(out, la, ea, mdl.r, 1e-15, 3, 1, 1e-12, MAX_STRAIN, mdl.params)
+        status = finish_output(out, la, ea, mdl.r, 1e-15, 3, 1, 1e-12, MAX_STRAIN, mdl.params,
+                               jac, False, wrench_n, use_com, work)
         assert STATUS_NAMES[status] == 'degenerate_pulley'
         fast = FKResult.from_output(mdl, out, la, 'x', 1e-12, 0.0)
         assert fast.status == 'degenerate_pulley' and not fast.acceptable

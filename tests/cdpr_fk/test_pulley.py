@@ -261,9 +261,12 @@ def test_solution_in_degenerate_geometry_is_a_named_failure():
     assert evaluate_kernel(pose, t, la, wrench_n, use_com, mdl.params, True, out, jac) == 1
     pose[0] = 0.1                       # hanging under the pulley's far side: fine
     assert evaluate_kernel(pose, t, la, wrench_n, use_com, mdl.params, True, out, jac) == 0
-    # a single hanging cable: the solver finds it hangs from the far side of the pulley
+    # a single hanging cable: the solver finds it hangs from the far side of the pulley.
+    # With one cable at P and the centre of mass at P every rotation is free (a zero
+    # energy Hessian block): neutral, not stable, so the stability gate refuses it.
     res = make_solver('newton', mdl).initialize(np.array([0.0, 0, -1, 0, 0, 0]), t, la)
-    assert res.acceptable and res.pose[:3] == pytest.approx([0.1, 0.0, -1.005], abs=1e-3)
+    assert res.converged and res.taut and res.status == 'unstable'
+    assert res.pose[:3] == pytest.approx([0.1, 0.0, -1.005], abs=1e-3)
 
 
 def test_simulator_names_the_degenerate_cable():
