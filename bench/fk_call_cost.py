@@ -12,8 +12,14 @@ into the solver's preallocated buffers).
 
 ``--breakdown`` adds the default ufknn's call overhead (input rejected by
 the compiled check) and its cost without an iteration (prediction and first
-model evaluation). Run:
-``.venv/bin/python bench/fk_call_cost.py [--repeats 5] [--waypoints 4000] [--breakdown]``.
+model evaluation). ``--gate`` times the stability gate of every accepted
+result in compiled loops over the path's solutions (no Python per call):
+the gate itself (energy Hessian from the residual Jacobian, 6x6 Cholesky,
+upright test: what newton and ufknn sgd add per message), the residual
+kernel with its Jacobian (what ufknn lm adds when its last step left the
+Jacobian stale, which on the dense path is every message), and their sum.
+Run: ``.venv/bin/python bench/fk_call_cost.py [--repeats 5] [--waypoints 4000]
+[--breakdown] [--gate]``.
 """
 import os
 
@@ -23,12 +29,76 @@ for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS', 'NUMB
 import argparse  # noqa: E402
 import time  # noqa: E402
 
+from numba import njit  # noqa: E402
 import numpy as np  # noqa: E402
 
 from cdpr_fk.kinetostatics import KinetostaticModel  # noqa: E402
+from cdpr_fk.model_kernel import evaluate_kernel_work, MODEL_WORK_SIZE  # noqa: E402
 from cdpr_fk.robot import load_robot, packaged_robot_path  # noqa: E402
 from cdpr_fk.simulation import densify, simulate_path, spiral_path  # noqa: E402
 from cdpr_fk.solvers import make_solver  # noqa: E402
+from cdpr_fk.status import STABILITY_PIVOT_MIN  # noqa: E402
+from cdpr_fk.stiffness import stability_code, stiffness_work_size  # noqa: E402
+
+
+@njit
+def _gate_loop(poses, tensions, lengths, wrench_n, use_com, params, jacobians, work, repeat):
+    """Run the gate on every solution ``repeat`` times; return the number refused."""
+    refused = 0
+    for _ in range(repeat):
+        for k in range(poses.shape[0]):
+            refused += stability_code(jacobians[k], poses[k], params, STABILITY_PIVOT_MIN,
+                                      work)[0] != 0
+    return refused
+
+
+@njit
+def _jacobian_loop(poses, tensions, lengths, wrench_n, use_com, params, jacobians, work, repeat):
+    """Evaluate the residuals and Jacobian at every solution ``repeat`` times."""
+    n = tensions.shape[1] + 6
+    res = np.empty(n)
+    mwork = np.empty(MODEL_WORK_SIZE)
+    for _ in range(repeat):
+        for k in range(poses.shape[0]):
+            evaluate_kernel_work(poses[k], tensions[k], lengths[k], wrench_n, use_com, params,
+                                 True, res, jacobians[k], mwork)
+    return 0
+
+
+@njit
+def _both_loop(poses, tensions, lengths, wrench_n, use_com, params, jacobians, work, repeat):
+    """Jacobian then gate, as ufknn lm's stale-Jacobian case."""
+    _jacobian_loop(poses, tensions, lengths, wrench_n, use_com, params, jacobians, work, 1)
+    return _gate_loop(poses, tensions, lengths, wrench_n, use_com, params, jacobians, work, 1)
+
+
+def _time_gate(model, truth, count, repeats, passes=20):
+    """Seconds per solution of the gate, the Jacobian, and both, per repeat (compiled loops).
+
+    ``count`` solutions (cache-resident), each loop run ``passes`` times per repeat.
+    """
+    poses = np.ascontiguousarray(truth.poses[1:count + 1])
+    tensions = np.ascontiguousarray(truth.tensions[1:count + 1])
+    lengths = np.ascontiguousarray(truth.undeformed_lengths[1:count + 1])
+    n = model.num_unknowns
+    jacobians = np.empty((count, n, n))
+    wrench_n, use_com = model.wrench_input(None)
+    work = np.empty(stiffness_work_size(model.num_cables))
+    args = (poses, tensions, lengths, wrench_n, use_com, model.params, jacobians, work)
+    _jacobian_loop(*args, 1)
+    refused = _gate_loop(*args, 1)
+    _both_loop(*args, 1)
+    out = {}
+    for name, loop in (('gate', _gate_loop), ('jacobian', _jacobian_loop),
+                       ('jacobian + gate', _both_loop)):
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            for _ in range(passes):
+                loop(*args, 1)
+            times.append((time.perf_counter() - t0) / (count * passes))
+        out[name] = times
+    return out, refused
 
 
 def _time_path(model, truth, kind, fused, count, settings=None, bad_input=False):
@@ -66,6 +136,8 @@ def main(argv=None):
                         help='waypoints of the dense path timed per entry and repeat')
     parser.add_argument('--breakdown', action='store_true',
                         help='also time the default ufknn without iterating and with bad input')
+    parser.add_argument('--gate', action='store_true',
+                        help='also time the stability gate per accepted result (compiled loops)')
     args = parser.parse_args(argv)
     model = KinetostaticModel(load_robot(args.robot))
     path = densify(spiral_path(model, n=50), 1000.0, 0.25)
@@ -95,6 +167,15 @@ def main(argv=None):
         ratio = [r['scipy_lm'] / r[name] for r in per_repeat]
         print(f'{name:24s} {np.median(us):10.2f} {np.median(ratio):10.1f}x   '
               + ' '.join(f'{u:.2f}' for u in us))
+    if args.gate:
+        solutions = min(count, 200)
+        gate, refused = _time_gate(model, truth, solutions, args.repeats)
+        print(f'stability gate per accepted result, compiled loops over {solutions} solutions x '
+              f'20 passes ({refused} refused), {model.num_cables} cables; median, min, per repeat:')
+        for name, times in gate.items():
+            us = [t * 1e6 for t in times]
+            print(f'  {name:22s} {np.median(us):8.3f} us {min(us):8.3f} us   '
+                  + ' '.join(f'{u:.3f}' for u in us))
 
 
 if __name__ == '__main__':

@@ -39,7 +39,7 @@ CHI2_3_INSIDE = {1: 0.198748, 2: 0.738536, 3: 0.970709}
 
 
 def nees_scores(errors, covariances, rank_tolerance: float = 1e-9,
-                confidence: float = 0.95) -> dict:
+                confidence: float = 0.95, out_of_range_ratio: float = 0.1) -> dict:
     """
     Score covariances against observed errors: NEES and ellipsoid fractions.
 
@@ -53,14 +53,20 @@ def nees_scores(errors, covariances, rank_tolerance: float = 1e-9,
         Relative eigenvalue threshold of the pseudo-inverse (see below).
     confidence : float
         Probability of the two-sided interval of the mean NEES (see below).
+    out_of_range_ratio : float
+        Largest RMS error outside the range of C, relative to the RMS error
+        inside it, of a consistent 6-DOF score (see below).
 
     The 6-DOF NEES of a sample is e^T C^+ e with the pseudo-inverse C^+
     (eigenvalues below ``rank_tolerance`` times the largest count as zero);
     its expected value is the rank of C (6 where C is full rank; m for an
     m < 6 cable robot without wrench noise), so the per-sample rank is the
-    expected value. (The error component outside the range of C is reported
-    separately, as the RMS ``out_of_range`` residual: a rank-deficient
-    covariance claims those directions are exact.) The position NEES uses
+    expected value. The error component outside the range of C, which the
+    NEES cannot see, is reported as ``out_of_range_rms`` (beside
+    ``in_range_rms``): a rank-deficient covariance claims those directions
+    are exact, so the 6-DOF score is ``consistent`` only if the mean NEES
+    lies in its interval (``mean_consistent``) and ``out_of_range_rms`` is at
+    most ``out_of_range_ratio`` times ``in_range_rms``. The position NEES uses
     the 3x3 position block (3 DOF, expected 3) and gives the fractions of
     samples inside the 1, 2, 3 sigma ellipsoids (chi-square(3):
     19.9 %, 73.9 %, 97.1 %).
@@ -93,6 +99,7 @@ def nees_scores(errors, covariances, rank_tolerance: float = 1e-9,
     inv_w = np.where(keep, 1.0 / np.where(keep, w, 1.0), 0.0)
     nees6 = np.sum(proj * proj * inv_w, axis=1)
     outside = np.sqrt(np.sum(np.where(keep, 0.0, proj * proj), axis=1))
+    inside_norm = np.sqrt(np.sum(np.where(keep, proj * proj, 0.0), axis=1))
     wp, vp = np.linalg.eigh(c[:, :3, :3])
     keep_p = wp > rank_tolerance * np.maximum(wp[:, -1:], 1e-300)
     proj_p = np.einsum('nij,ni->nj', vp, e[:, :3])
@@ -113,7 +120,13 @@ def nees_scores(errors, covariances, rank_tolerance: float = 1e-9,
     out['nees_6dof'] = mean_stats(nees6, ranks)
     out['nees_6dof']['rank_min'] = int(ranks.min())
     out['nees_6dof']['rank_max'] = int(ranks.max())
-    out['nees_6dof']['out_of_range_rms'] = float(np.sqrt(np.mean(outside ** 2)))
+    six = out['nees_6dof']
+    six['out_of_range_rms'] = float(np.sqrt(np.mean(outside ** 2)))
+    six['in_range_rms'] = float(np.sqrt(np.mean(inside_norm ** 2)))
+    six['out_of_range_ratio'] = out_of_range_ratio
+    six['mean_consistent'] = six['consistent']
+    six['consistent'] = bool(six['mean_consistent'] and six['out_of_range_rms']
+                             <= out_of_range_ratio * six['in_range_rms'])
     out['nees_position'] = mean_stats(nees3, ranks_p)
     full3 = ranks_p == 3
     inside = {}

@@ -5,7 +5,7 @@ For systems of m+6 unknowns (about 10) the LAPACK call of
 ``np.linalg.solve`` costs more than the arithmetic and makes compilation
 much slower; every kernel of the package solves through
 :func:`eliminate` (Gaussian elimination with partial pivoting, one or many
-right-hand sides) or factors through :func:`cholesky_min_pivot`.
+right-hand sides) or factors through :func:`ldl_min_pivot`.
 """
 from __future__ import annotations
 
@@ -84,38 +84,35 @@ def solve_small_work(A, b, x, M):
 
 
 @njit(cache=True)
-def cholesky_min_pivot(H, L):
+def ldl_min_pivot(H, n, d):
     """
-    Cholesky-factor the symmetric ``H`` (n, n) scaled to a unit diagonal; return the least pivot.
+    Factor the symmetric ``H`` (n n,) flat (n, n) as L D L^T in place; return the least d_j / H_jj.
 
-    The factor is that of D^-1/2 H D^-1/2 with D = diag(H) (into the lower
-    triangle of ``L``), so the pivots lie in (0, 1] for a positive-definite
-    H whatever the units of its rows; H is positive definite exactly when
-    every pivot is > 0. Stops at the first pivot that is not > 0 and returns
-    it (a non-positive diagonal entry of H is returned as is; NaN as -inf).
-    Only the lower triangle of H is read.
+    The relative pivots d_j / H_jj are those of the Cholesky factorization of
+    H scaled to a unit diagonal, D^-1/2 H D^-1/2, so they lie in (0, 1] for a
+    positive-definite H whatever the units of its rows; H is positive
+    definite exactly when every pivot is > 0. The strictly lower triangle of
+    ``H`` is overwritten by L, ``d`` (n,) by the pivots; no square root.
+    Stops at the first relative pivot that is not > 0 and returns it (a
+    non-positive or NaN diagonal entry gives -inf).
     """
-    n = H.shape[0]
-    for i in range(n):
-        if not (H[i, i] > 0.0 and H[i, i] < math.inf):
-            return H[i, i] if H[i, i] == H[i, i] else -math.inf
-        L[i, i] = 1.0 / math.sqrt(H[i, i])
-    for i in range(n):
-        for j in range(i):
-            L[i, j] = H[i, j] * L[i, i] * L[j, j]
     smallest = math.inf
     for j in range(n):
-        acc = 1.0
+        hjj = H[j * n + j]
+        if not (hjj > 0.0 and hjj < math.inf):
+            return -math.inf
+        acc = hjj
         for p in range(j):
-            acc -= L[j, p] * L[j, p]
-        if not acc > 0.0:
-            return acc if acc == acc else -math.inf
-        smallest = min(smallest, acc)
-        d = math.sqrt(acc)
-        L[j, j] = d
+            acc -= H[j * n + p] * H[j * n + p] * d[p]
+        rel = acc / hjj
+        if not rel > 0.0:
+            return rel if rel == rel else -math.inf
+        smallest = min(smallest, rel)
+        d[j] = acc
+        inv = 1.0 / acc
         for i in range(j + 1, n):
-            acc = L[i, j]
+            acc2 = H[i * n + j]
             for p in range(j):
-                acc -= L[i, p] * L[j, p]
-            L[i, j] = acc / d
+                acc2 -= H[i * n + p] * H[j * n + p] * d[p]
+            H[i * n + j] = acc2 * inv
     return smallest

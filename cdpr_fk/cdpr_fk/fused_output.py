@@ -13,7 +13,6 @@ import math
 
 from numba import njit
 
-from .model_kernel import evaluate_kernel_work, MODEL_WORK_SIZE
 from .pulleys import DEGENERATE_WORK_SIZE, first_degenerate_pulley_work
 from .status import (
     STABILITY_PIVOT_MIN, STATUS_DEGENERATE_PULLEY, STATUS_INVALID_INPUT, STATUS_NON_FINITE,
@@ -44,8 +43,7 @@ def output_tail(num_cables: int) -> int:
 @njit(cache=True)
 def finish_work_size(num_cables):
     """Scratch floats of :func:`finish_output` for m cables."""
-    return (num_cables + 6 + DEGENERATE_WORK_SIZE + MODEL_WORK_SIZE
-            + stiffness_work_size(num_cables))
+    return DEGENERATE_WORK_SIZE + stiffness_work_size(num_cables)
 
 
 @njit(cache=True)
@@ -90,7 +88,7 @@ def write_invalid_output(out, num_cables):
 
 @njit(cache=True)
 def finish_output(out, lengths_hat, axial_stiffness, r, loss, iterations, steps, accept_loss,
-                  max_strain, params, J, jacobian_current, wrench_n, use_com, work):
+                  max_strain, params, J, work):
     """
     Write the loss, iterations, status code and elongated lengths into ``out``.
 
@@ -99,9 +97,8 @@ def finish_output(out, lengths_hat, axial_stiffness, r, loss, iterations, steps,
     converged, slack, overstretched, unstable); 0 is exactly
     :attr:`FKResult.acceptable`. A result that passes everything else goes
     through the stability gate (:func:`cdpr_fk.stiffness.stability_code`:
-    positive-definite energy Hessian, upright) with the residual Jacobian
-    ``J`` at y; if ``jacobian_current`` is False, J is evaluated here first
-    (from ``wrench_n``, ``use_com``, ``params``). Then the angles are made
+    positive-definite energy Hessian, upright) with ``J``, the residual
+    Jacobian at y (the solvers have it: no evaluation here). Then the angles are made
     canonical (:func:`cdpr_fk.stiffness.canonical_angles_into`, a no-op for
     canonical ones). Elongated lengths (m) are
     l_i = (l_hat - r res_i) (1 + t_i / (E_0 A_0)_i), eq. 3. ``work``
@@ -116,10 +113,8 @@ def finish_output(out, lengths_hat, axial_stiffness, r, loss, iterations, steps,
     for k in range(n):
         if not math.isfinite(out[k]):
             finite = False
-    res = work[0:n]
-    degenerate_work = work[n:n + DEGENERATE_WORK_SIZE]
-    model_work = work[n + DEGENERATE_WORK_SIZE:n + DEGENERATE_WORK_SIZE + MODEL_WORK_SIZE]
-    gate_work = work[n + DEGENERATE_WORK_SIZE + MODEL_WORK_SIZE:]
+    degenerate_work = work[0:DEGENERATE_WORK_SIZE]
+    gate_work = work[DEGENERATE_WORK_SIZE:]
     status = STATUS_OK
     if not finite:
         status = STATUS_NON_FINITE
@@ -137,12 +132,9 @@ def finish_output(out, lengths_hat, axial_stiffness, r, loss, iterations, steps,
                 if not out[6 + i] <= max_strain * axial_stiffness[i]:
                     status = STATUS_OVERSTRETCHED
                     break
-    if status == STATUS_OK:
-        if not jacobian_current:
-            evaluate_kernel_work(out[:6], out[6:n], lengths_hat, wrench_n, use_com, params, True,
-                                 res, J, model_work)
-        if stability_code(J, out[:6], params, STABILITY_PIVOT_MIN, gate_work)[0] != 0:
-            status = STATUS_UNSTABLE
+    if status == STATUS_OK and stability_code(J, out[:6], params, STABILITY_PIVOT_MIN,
+                                              gate_work)[0] != 0:
+        status = STATUS_UNSTABLE
     canonical_angles_into(out[3:6])
     for i in range(m):
         out[2 * n + i] = ((lengths_hat[i] - out[n + i] * r)

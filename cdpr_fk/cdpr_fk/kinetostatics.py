@@ -249,6 +249,22 @@ class KinetostaticModel:
         """Residuals (m+6,) and their Jacobian (m+6, 6+m) w.r.t. ``[pose, tensions]``."""
         return self._evaluate(pose, tensions, undeformed_lengths, wrench, jacobian=True)
 
+    def residual_scales(self) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Return the residuals' row scales: to physical units, to the model's normalization.
+
+        The model's residuals are the physical ones ``[l_hat - xi (m); f_e - F
+        (N); tau_e - T (N m)]`` times ``[1/r (m); ws (3); ws/r (3)]`` with
+        ws = sqrt(mu) / (m_E g) (eq. 10); the first array is the inverse
+        ``[r; 1/ws; r/ws]``, written out rather than divided so that both
+        are exact to the last bit where they can be. Both (m+6,).
+        """
+        m = self.num_cables
+        ws, r = self.wrench_scale, self.r
+        to_physical = np.concatenate([np.full(m, r), np.full(3, 1.0 / ws), np.full(3, r / ws)])
+        to_normalized = np.concatenate([np.full(m, 1.0 / r), np.full(3, ws), np.full(3, ws / r)])
+        return to_physical, to_normalized
+
     def split_residuals(self, residuals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Residuals -> (length residuals (m,) in m, wrench residuals (6,) in N and N m)."""
         m = self.num_cables
@@ -351,11 +367,11 @@ class KinetostaticModel:
         """
         pose = np.ascontiguousarray(pose, dtype=float)
         J = self.residuals_and_jacobian(pose, tensions, undeformed_lengths, wrench)[1]
-        H = np.empty((6, 6))
+        H = np.empty(36)
         if not stiffness_into(J, pose, self.params, np.empty(stiffness_work_size(self.num_cables)),
                               H):
             H[:] = np.nan
-        return H
+        return H.reshape(6, 6)
 
     def instability(self, pose, tensions, undeformed_lengths, wrench=None) -> tuple[str, float]:
         """

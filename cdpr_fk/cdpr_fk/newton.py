@@ -37,8 +37,8 @@ def _newton_core(y0, lengths_hat, wrench_n, use_com, params, max_iterations, los
     Damped Newton / LM (:func:`newton_solve`) from y0, allocation-free.
 
     ``work``: :func:`newton_workspace`; y (n,) goes to ``out[:n]`` and the
-    residuals to ``out[n:2n]``. Returns the number of iterations and where
-    the Jacobian at y is: ``work[0:n n]`` (False) or ``work[n n:2 n n]`` (True).
+    residuals to ``out[n:2n]``. Returns the number of iterations and the
+    Jacobian at y (a view of ``work``).
     """
     n = y0.size
     nn = n * n
@@ -65,7 +65,6 @@ def _newton_core(y0, lengths_hat, wrench_n, use_com, params, max_iterations, los
     loss = r @ r
     lam = damping
     it = 0
-    swapped = False
     while it < max_iterations and loss > loss_tolerance and np.isfinite(loss):
         it += 1
         accepted = False
@@ -119,12 +118,11 @@ def _newton_core(y0, lengths_hat, wrench_n, use_com, params, max_iterations, los
         y[:] = y_new
         r, r_new = r_new, r
         J, J_new = J_new, J
-        swapped = not swapped
         loss = loss_new
         if small:
             break
     r_out[:] = r
-    return it, swapped
+    return it, J
 
 
 @njit(cache=True)
@@ -173,17 +171,15 @@ def _newton_message(blob, lengths_hat, wrench, has_wrench):
     else:
         wrench_n[:] = consts[0]
         use_com = settings[7] != 0.0
-    nn = n * n
     core_size = newton_workspace_size(n)
     core = work[6:6 + core_size]
-    it, swapped = _newton_core(y_state, lengths_hat, wrench_n, use_com, params,
-                               int(settings[0]), settings[1], settings[2], settings[3], core, out)
-    jacobian = (core[nn:2 * nn] if swapped else core[0:nn]).reshape((n, n))
+    it, jacobian = _newton_core(y_state, lengths_hat, wrench_n, use_com, params,
+                                int(settings[0]), settings[1], settings[2], settings[3], core,
+                                out)
     residual = out[n:2 * n]
     loss = residual @ residual
     status = finish_output(out, lengths_hat, axial_stiffness, settings[6], loss, it, 0.0,
-                           settings[4], settings[5], params, jacobian, True, wrench_n, use_com,
-                           work[6 + core_size:])
+                           settings[4], settings[5], params, jacobian, work[6 + core_size:])
     if status == STATUS_OK:
         y_state[:] = out[:n]
     return status

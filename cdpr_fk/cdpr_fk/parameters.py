@@ -324,8 +324,7 @@ def model_terms(pset: ParameterSet, robot: Robot, poses, tensions, positions, wr
     J = np.empty((n, m + 6, 6 + m))
     _batch_kernel(poses, tensions, lengths_hat, wrenches_n, use_com, model.params, res, J)
     # kernel scaling -> physical units: length rows * r, force rows / ws, torque rows * r / ws
-    row_scale = np.concatenate([np.full(m, model.r), np.full(3, 1.0 / model.wrench_scale),
-                                np.full(3, model.r / model.wrench_scale)])
+    row_scale = model.residual_scales()[0]
     e = res * row_scale
     Jx = J * row_scale[None, :, None]
     if not want_parameters:
@@ -399,8 +398,7 @@ def residual_parameter_jacobian(model: KinetostaticModel, names: Sequence[str], 
     e, _, Jp = model_terms(pset, robot, np.asarray(pose, float)[None],
                            np.asarray(tensions, float)[None], positions[None], wrenches)
     m = robot.num_cables
-    scale = np.concatenate([np.full(m, 1.0 / model.r), np.full(3, model.wrench_scale),
-                            np.full(3, model.wrench_scale / model.r)])
+    scale = model.residual_scales()[1]
     out = Jp[0] * scale[:, None]
     for j, kind in enumerate(pset.kinds):
         if kind == 'mass':

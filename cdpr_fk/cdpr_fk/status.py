@@ -41,9 +41,10 @@ DEFAULT_ACCEPT_LOSS = 1e-12
 #: polymer cables leave their linear elastic range well below 5 %.
 MAX_STRAIN = 0.05
 
-#: Smallest pivot of the unit-diagonal Cholesky factorization of the energy
-#: Hessian (:func:`cdpr_fk.dense_solve.cholesky_min_pivot`) of a stable
-#: equilibrium: below it the Hessian is taken as not positive definite. The
-#: pivots of a positive-definite matrix scaled to a unit diagonal lie in (0, 1];
-#: this only keeps rounding noise of a singular Hessian from passing as stable.
+#: Smallest relative pivot d_j / H_jj of the LDL^T factorization of the energy
+#: Hessian (:func:`cdpr_fk.dense_solve.ldl_min_pivot`) of a stable equilibrium:
+#: below it the Hessian is taken as not positive definite. These are the pivots
+#: of the Hessian scaled to a unit diagonal, in (0, 1] when it is positive
+#: definite; the bound only keeps rounding noise of a singular (neutral)
+#: Hessian from passing as stable.
 STABILITY_PIVOT_MIN = 1e-10

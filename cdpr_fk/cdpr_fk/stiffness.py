@@ -16,16 +16,18 @@ import math
 
 from numba import njit
 
-from .dense_solve import cholesky_min_pivot
+from .dense_solve import ldl_min_pivot
 from .model_kernel import angular_velocity_map_inline
 
 
 @njit(cache=True)
 def tension_schur(J, m, invd, W, S):
     """
-    S = Jws - Jwt D^-1 Jls (6, 6) into ``S``, W = Jwt D^-1 (6, m) into ``W``, 1/D into ``invd``.
+    S = Jws - Jwt D^-1 Jls into ``S``, W = Jwt D^-1 into ``W``, 1/D into ``invd``.
 
-    ``J`` is the (m+6, 6+m) residual Jacobian. Returns the largest |S_ij|, or
+    ``J`` is the (m+6, 6+m) residual Jacobian; ``S`` (36,) and ``W`` (6 m,)
+    are flat, row-major (6, 6) and (6, m) (flat: a numba reshape costs as
+    much as this whole function's arithmetic). Returns the largest |S_ij|, or
     -1.0 if an entry of D is zero or not finite (``S`` then not written).
     """
     for i in range(m):
@@ -35,14 +37,14 @@ def tension_schur(J, m, invd, W, S):
         invd[i] = 1.0 / d
     for r in range(6):
         for i in range(m):
-            W[r, i] = J[m + r, 6 + i] * invd[i]
+            W[r * m + i] = J[m + r, 6 + i] * invd[i]
     scale = 0.0
     for r in range(6):
         for c in range(6):
             acc = J[m + r, c]
             for i in range(m):
-                acc -= W[r, i] * J[i, c]
-            S[r, c] = acc
+                acc -= W[r * m + i] * J[i, c]
+            S[r * 6 + c] = acc
             if abs(acc) > scale:
                 scale = abs(acc)
     return scale
@@ -51,13 +53,13 @@ def tension_schur(J, m, invd, W, S):
 @njit(cache=True)
 def stiffness_work_size(m):
     """Scratch floats of :func:`stiffness_into` and :func:`stability_code` for m cables."""
-    return 7 * m + 3 * 36 + 9
+    return 7 * m + 36 + 9 + 36 + 6
 
 
 @njit(cache=True)
 def stiffness_into(J, pose, params, work, H):
     """
-    Energy Hessian at fixed undeformed lengths (6, 6) into ``H``, from the residual Jacobian.
+    Energy Hessian at fixed undeformed lengths into ``H`` (36,), flat (6, 6), from J.
 
     At an equilibrium the gradient of the potential energy (elastic plus
     gravity) is ``g = -(1/ws) T G`` with G the wrench residuals, T =
@@ -71,24 +73,25 @@ def stiffness_into(J, pose, params, work, H):
     False if the tension block is singular (``H`` then not written).
     """
     m = params.shape[0] - 1
-    r = params[m, 0]
-    ws = params[m, 1]
     invd = work[0:m]
-    W = work[m:7 * m].reshape((6, m))
-    S = work[7 * m:7 * m + 36].reshape((6, 6))
-    E = work[7 * m + 36:7 * m + 45].reshape((3, 3))
+    W = work[m:7 * m]
+    S = work[7 * m:7 * m + 36]
     if not tension_schur(J, m, invd, W, S) >= 0.0:
         return False
+    E = work[7 * m + 36:7 * m + 45].reshape((3, 3))
     angular_velocity_map_inline(pose[3:6], E)
+    a = -1.0 / params[m, 1]
+    b = -params[m, 0] / params[m, 1]
     for c in range(6):
         for k in range(3):
-            H[k, c] = -S[k, c] / ws
-            H[3 + k, c] = -(r / ws) * (E[0, k] * S[3, c] + E[1, k] * S[4, c] + E[2, k] * S[5, c])
+            H[k * 6 + c] = a * S[k * 6 + c]
+            H[(3 + k) * 6 + c] = b * (E[0, k] * S[18 + c] + E[1, k] * S[24 + c]
+                                      + E[2, k] * S[30 + c])
     for k in range(6):
         for c in range(k):
-            v = 0.5 * (H[k, c] + H[c, k])
-            H[k, c] = v
-            H[c, k] = v
+            v = 0.5 * (H[k * 6 + c] + H[c * 6 + k])
+            H[k * 6 + c] = v
+            H[c * 6 + k] = v
     return True
 
 
@@ -100,20 +103,20 @@ def stability_code(J, pose, params, pivot_min, work):
     code 0: stable and upright; 1: flipped (the platform's z axis points
     down, R[2, 2] = cos(theta) cos(phi) <= 0; value R[2, 2]); 2: the energy
     Hessian (:func:`stiffness_into`) is not positive definite (value: the
-    smallest pivot of its unit-diagonal Cholesky factorization,
-    :func:`cholesky_min_pivot`, below ``pivot_min``) or cannot be computed
-    (value -inf). ``J`` is the residual Jacobian at the solution; ``work``
-    (:func:`stiffness_work_size`) is overwritten.
+    smallest relative pivot d_j / H_jj of its LDL^T factorization,
+    :func:`cdpr_fk.dense_solve.ldl_min_pivot`, below ``pivot_min``) or cannot
+    be computed (value -inf). ``J`` is the residual Jacobian at the solution;
+    ``work`` (:func:`stiffness_work_size`) is overwritten.
     """
-    m = params.shape[0] - 1
     up = math.cos(pose[4]) * math.cos(pose[3])
     if not up > 0.0:
         return 1, up
-    H = work[7 * m + 45:7 * m + 81].reshape((6, 6))
-    L = work[7 * m + 81:7 * m + 117].reshape((6, 6))
+    m = params.shape[0] - 1
+    H = work[7 * m + 45:7 * m + 81]
+    d = work[7 * m + 81:7 * m + 87]
     if not stiffness_into(J, pose, params, work, H):
         return 2, -math.inf
-    pivot = cholesky_min_pivot(H, L)
+    pivot = ldl_min_pivot(H, 6, d)
     if not pivot >= pivot_min:
         return 2, pivot
     return 0, pivot

@@ -58,7 +58,7 @@ from .solver_base import (
 # the compiled layers and optimizers (re-exported: their home is cdpr_fk.ufknn_kernels)
 from .ufknn_kernels import (  # noqa: F401
     _FAST, _gram_lower, _hidden, _lm_core, _normalized_input, _output, _sgd_core, _sigmoid,
-    _sigmoid_vector, jacobian_view)
+    _sigmoid_vector)
 
 #: Table 1 of the paper.
 PAPER_SETTINGS = {'hidden_nodes': 160, 'optimizer': 'sgd', 'learning_rate': 1e-4,
@@ -238,8 +238,8 @@ class UFKNN(FusedSolver):
 
 @njit(cache=True)
 def _core_workspace_size(n, h):
-    """Scratch floats of the optimizers: 8 h-vectors, n x h, 4 n x n, 8 n, the model's."""
-    return 8 * h + n * h + 4 * n * n + 8 * n + MODEL_WORK_SIZE
+    """Scratch floats of the optimizers: 8 h-vectors, n x h, 4 n x n, 8 n, the model's, n x n."""
+    return 8 * h + n * h + 4 * n * n + 8 * n + MODEL_WORK_SIZE + n * n
 
 
 def _workspace_size(n: int, h: int) -> int:
@@ -320,20 +320,18 @@ def _ufknn_message(blob, lengths_hat, wrench, has_wrench):
     core_size = _core_workspace_size(n, h)
     rest = work[6:6 + core_size]
     if settings[0] == 0.0:
-        it, loss, lam, steps, jacobian_current = _lm_core(
+        it, loss, lam, steps, jacobian = _lm_core(
             WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale, y_ref, S,
             wrench_n, use_com, params, settings[1], int(settings[2]), settings[3], state[1],
             rest, out)
         state[1] = min(max(lam, 1e-12), 1e-3)
     else:
-        it, loss = _sgd_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref,
-                             x_scale, y_ref, S, wrench_n, use_com, params, settings[1],
-                             int(settings[2]), settings[4], rest, out)
+        it, loss, jacobian = _sgd_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in,
+                                       x_ref, x_scale, y_ref, S, wrench_n, use_com, params,
+                                       settings[1], int(settings[2]), settings[4], rest, out)
         steps = it
-        jacobian_current = True
     status = finish_output(out, lengths_hat, segment(blob, _EA), settings[7], loss, it, steps,
-                           settings[5], settings[6], params, jacobian_view(rest, n, h),
-                           jacobian_current, wrench_n, use_com, work[6 + core_size:])
+                           settings[5], settings[6], params, jacobian, work[6 + core_size:])
     if status == STATUS_OK and steps > 0:
         state[0] = 1 - current
     return status

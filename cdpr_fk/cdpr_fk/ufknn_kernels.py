@@ -172,8 +172,10 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale
     x = [lengths_hat, wrench_in], the output y = y_ref + S V sigma. ``work``:
     scratch (:func:`_workspace_size`); y (n,) and the residuals (n,) go to
     ``out[:2n]``. Returns (iterations, loss, damping to start the next
-    message with, accepted steps (0: the buffers were not written), whether
-    the model Jacobian in ``work`` (:func:`jacobian_view`) is that at y).
+    message with, accepted steps (0: the buffers were not written), the
+    model Jacobian at y: a view of ``work``). Trial points are evaluated with
+    their Jacobian (into a spare buffer), so that the stability gate has the
+    Jacobian at the accepted point without another evaluation.
 
     Cost per message, where it matters at 1 kHz: no allocation; a trial step
     is evaluated without building the trial weights (W x + B moves by
@@ -207,6 +209,8 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale
     e = work[o + 4 * n:o + 5 * n]
     JK_row = work[o + 5 * n:o + 6 * n]
     mwork = work[o + 8 * n:o + 8 * n + MODEL_WORK_SIZE]
+    o += 8 * n + MODEL_WORK_SIZE
+    J_trial = work[o:o + n * n].reshape((n, n))     # the Jacobian at the trial point
     y = out[:n]
     r = out[n:2 * n]
     xx1 = _normalized_input(lengths_hat, wrench_in, x_ref, x_scale, xn)
@@ -218,7 +222,7 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale
     loss = r @ r
     it = 0
     steps = 0
-    jacobian_current = True
+    jacobian = Jy                                 # the Jacobian at y
     while it < max_iterations and loss > loss_threshold and np.isfinite(loss):
         it += 1
         # network kernel K = S (|sig|^2 I + (1+|x|^2) V diag(sig'^2) V^T) S
@@ -293,7 +297,7 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale
             for k in range(n):
                 y_new[k] -= S[k] * e[k] * overlap
             evaluate_kernel_work(y_new[:6], y_new[6:], lengths_hat, wrench_n, use_com, params,
-                                 False, r_new, Jy, mwork)
+                                 True, r_new, J_trial, mwork)
             loss_new = r_new @ r_new
             if loss_new < loss:
                 accepted = True
@@ -319,7 +323,7 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale
                 v_new[j] = v[j] - ek * sig[j]
         WTc, Bc, Vc = WT, B, V
         steps += 1
-        jacobian_current = False
+        jacobian = J_trial
         small = True
         for k in range(n):
             if abs(y_new[k] - y[k]) > step_tolerance * (1.0 + abs(y_new[k])):
@@ -333,8 +337,8 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale
             break
         evaluate_kernel_work(y[:6], y[6:], lengths_hat, wrench_n, use_com, params, True, r, Jy,
                              mwork)
-        jacobian_current = True
-    return it, loss, lam, steps, jacobian_current
+        jacobian = Jy
+    return it, loss, lam, steps, jacobian
 
 
 @njit(cache=True, fastmath=_FAST)
@@ -343,7 +347,7 @@ def _sgd_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scal
     """
     Run the paper's gradient-descent update, eqs. (15)-(17), on the buffers W^T, B, V.
 
-    Arguments as :func:`_lm_core`. Returns (iterations, loss).
+    Arguments as :func:`_lm_core`. Returns (iterations, loss, the model Jacobian at y).
     """
     h = B_in.size
     n = S.size
@@ -371,7 +375,7 @@ def _sgd_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scal
                              mwork)
         loss = r @ r
         if loss <= loss_threshold or it >= max_iterations or not np.isfinite(loss):
-            return it, loss
+            return it, loss, Jy
         it += 1
         for p in range(n):                        # dL/d(V sigma), eqs. (20)-(22)
             acc = 0.0

@@ -53,8 +53,11 @@ from .model_kernel import evaluate_kernel_work, MODEL_WORK_SIZE
 from .rotation import angular_velocity_map_into
 from .stiffness import tension_schur
 
-#: Scratch floats of the covariance kernel: E (9) and the model kernel's work.
-COVARIANCE_WORK_SIZE = 9 + MODEL_WORK_SIZE
+
+def covariance_work_size(num_cables: int) -> int:
+    """Scratch floats of the covariance kernel: E (9), the model kernel's, W (6 m)."""
+    return 9 + MODEL_WORK_SIZE + 6 * num_cables
+
 
 #: Names of the 6 pose-covariance coordinates, in order.
 POSE_COVARIANCE_AXES = ('x', 'y', 'z', 'rot_x', 'rot_y', 'rot_z')
@@ -62,15 +65,16 @@ POSE_COVARIANCE_AXES = ('x', 'y', 'z', 'rot_x', 'rot_y', 'rot_z')
 
 @njit(cache=True)
 def _covariance_kernel(pose, tensions, lengths_hat, wrench_n, use_com, params, noise_factor,
-                       res, J, M, A, work, pose_cov, tension_cov):
+                       res, J, S, S_flat, A, work, pose_cov, tension_cov):
     """
     Fill ``pose_cov`` (6, 6) and ``tension_cov`` (m, m); False if F_y is singular.
 
     ``noise_factor`` B (n, k), n = m+6: Cov(dF) = B B^T. ``res`` (n,), ``J``
-    (n, n), ``M`` (n, n), ``A`` (n, k) and ``work`` (:data:`COVARIANCE_WORK_SIZE`,)
-    are work buffers. Solves F_y A = B (the tensions eliminated through the
-    diagonal tension block of the length rows, then a 6x6 Gaussian elimination
-    with partial pivoting and k right-hand sides, no allocation), maps rows
+    (n, n), ``S`` (6, 6) with ``S_flat`` (36,) a flat view of it, ``A`` (n, k)
+    and ``work`` (:func:`covariance_work_size`) are work buffers. Solves
+    F_y A = B (the tensions eliminated through the diagonal tension block of
+    the length rows, then a 6x6 Gaussian elimination with partial pivoting
+    and k right-hand sides, no allocation), maps rows
     3..5 of A from roll-pitch-yaw to fixed-axis rotations by E, then forms A A^T.
     """
     n = res.size
@@ -85,16 +89,15 @@ def _covariance_kernel(pose, tensions, lengths_hat, wrench_n, use_com, params, n
     # S X = B_w - W B_l with W = Jwt D^-1 (X: pose rows of A), then the tension rows
     # D^-1 (B_l - Jls X). About half the work of the full (m+6) solve.
     invd = res[:m]                   # the residual values are not needed any more
-    S = M[0:6, 0:6]
-    W = M[0:6, 6:6 + m]
-    scale = tension_schur(J, m, invd, W, S)
+    W = work[9 + MODEL_WORK_SIZE:9 + MODEL_WORK_SIZE + 6 * m]
+    scale = tension_schur(J, m, invd, W, S_flat)
     ok = scale > 0.0 and scale < math.inf
     if ok:
         for r in range(6):
             for j in range(k):
                 acc = B[m + r, j]
                 for i in range(m):
-                    acc -= W[r, i] * B[i, j]
+                    acc -= W[r * m + i] * B[i, j]
                 A[r, j] = acc
         ok = eliminate(S, A[0:6], 1e-13 * scale)
     if ok:
@@ -197,11 +200,7 @@ def input_sensitivity(model: KinetostaticModel) -> np.ndarray:
     sqrt(mu)/(m_E g) times [1, 1, 1, 1/r, 1/r, 1/r] for the wrench residuals
     (1/N, 1/(N m)).
     """
-    m = model.num_cables
-    out = np.empty(m + 6)
-    out[:m] = 1.0 / model.r
-    out[m:] = model.wrench_scale * model.normalized_wrench(np.ones(6))
-    return out
+    return model.residual_scales()[1]
 
 
 def psd_factor(covariance: np.ndarray, name: str = 'covariance') -> np.ndarray:
@@ -296,9 +295,10 @@ class CovarianceEstimator:
             self._full_factor[:, :keep.size] = diag
         self._res = np.empty(n)
         self._J = np.empty((n, n))
-        self._M = np.empty((n, n))
         self._A = np.empty((n, keep.size))
-        self._work = np.empty(COVARIANCE_WORK_SIZE)
+        self._work = np.empty(covariance_work_size(m))
+        self._S = np.empty((6, 6))
+        self._S_flat = self._S.reshape(36)       # the same memory, flat (no reshape per call)
         self._A_full = None if parameter_covariance is None else np.empty(self._full_factor.shape)
         self.pose_covariance = np.zeros((6, 6))
         self.tension_covariance = np.zeros((m, m))
@@ -329,8 +329,9 @@ class CovarianceEstimator:
             factor[:, self._diag_factor.shape[1]:] = (
                 np.asarray(parameter_jacobian, dtype=float) @ self.parameter_factor)
         return _covariance_kernel(pose, tensions, undeformed_lengths, wrench_n, use_com,
-                                  self.model.params, factor, self._res, self._J, self._M, A,
-                                  self._work, self.pose_covariance, self.tension_covariance)
+                                  self.model.params, factor, self._res, self._J, self._S,
+                                  self._S_flat, A, self._work, self.pose_covariance,
+                                  self.tension_covariance)
 
     def uncertainty(self, pose, tensions, undeformed_lengths, wrench=None,
                     parameter_jacobian=None) -> Uncertainty:

@@ -188,7 +188,6 @@ def test_status_code_follows_the_fkresult_properties(robot_name):
                 'overstretched': np.r_[base_t[:-1], MAX_STRAIN * ea[-1] * (1 + 1e-12)],
                 'at_limit': np.r_[base_t[:-1], MAX_STRAIN * ea[-1]],
                 'zero': np.r_[0.0, base_t[1:]], 'nan': np.r_[np.nan, base_t[1:]]}
-    wrench_n, use_com = mdl.wrench_input(None)
     work = np.empty(finish_work_size(m))
     for loss in (1e-15, 1e-12, 2e-12, np.nan):
         for tensions in variants.values():
@@ -198,7 +197,7 @@ def test_status_code_follows_the_fkresult_properties(robot_name):
             out[n:2 * n] = rng.normal(size=n) * 1e-7
             jac = mdl.residuals_and_jacobian(out[:6], np.nan_to_num(out[6:n]), la)[1]
             status = finish_output(out, la, ea, mdl.r, loss, 3, 1, 1e-12, MAX_STRAIN,
-                                   mdl.params, jac, True, wrench_n, use_com, work)
+                                   mdl.params, jac, work)
             ref = FKResult(pose=out[:6].copy(), tensions=out[6:n].copy(), iterations=3,
                            loss=float('inf') if np.isnan(loss) else loss,
                            converged=bool(loss <= 1e-12), residuals=out[n:2 * n].copy(),
@@ -216,7 +215,7 @@ def test_status_code_follows_the_fkresult_properties(robot_name):
         out[:3] = mdl.exit_points[0] - mdl.anchor_points[0]
         out[6:n] = base_t
         status = finish_output(out, la, ea, mdl.r, 1e-15, 3, 1, 1e-12, MAX_STRAIN, mdl.params,
-                               jac, False, wrench_n, use_com, work)
+                               jac, work)
         assert STATUS_NAMES[status] == 'degenerate_pulley'
         fast = FKResult.from_output(mdl, out, la, 'x', 1e-12, 0.0)
         assert fast.status == 'degenerate_pulley' and not fast.acceptable

@@ -303,6 +303,15 @@ def test_nees_scores_on_synthetic_data_with_known_answers():
     assert s4['nees_6dof']['expected'] == 4.0 and s4['nees_6dof']['rank_max'] == 4
     assert s4['nees_6dof']['consistent']
     assert s4['nees_6dof']['out_of_range_rms'] < 1e-12
+    # the same errors plus a component in the directions the covariances call exact
+    # (their null space): the NEES cannot see it, the score must
+    null = np.stack([np.linalg.eigh(c)[1][:, 0] for c in covs4])       # smallest eigenvalue
+    bad = e4 + 0.5 * s4['nees_6dof']['in_range_rms'] * null
+    s_bad = unc.nees_scores(bad, covs4)
+    assert s_bad['nees_6dof']['mean'] == pytest.approx(s4['nees_6dof']['mean'], rel=1e-6)
+    assert s_bad['nees_6dof']['mean_consistent'] and not s_bad['nees_6dof']['consistent']
+    assert s_bad['nees_6dof']['out_of_range_rms'] == pytest.approx(
+        0.5 * s4['nees_6dof']['in_range_rms'], rel=1e-6)
     # non-finite samples are skipped and counted
     e4[0, 0] = np.nan
     assert unc.nees_scores(e4, covs4)['skipped_non_finite'] == 1
