@@ -12,12 +12,14 @@ into the solver's preallocated buffers).
 
 ``--breakdown`` adds the default ufknn's call overhead (input rejected by
 the compiled check) and its cost without an iteration (prediction and first
-model evaluation). ``--gate`` times the stability gate of every accepted
-result in compiled loops over the path's solutions (no Python per call):
-the gate itself (energy Hessian from the residual Jacobian, 6x6 Cholesky,
-upright test: what newton and ufknn sgd add per message), the residual
-kernel with its Jacobian (what ufknn lm adds when its last step left the
-Jacobian stale, which on the dense path is every message), and their sum.
+model evaluation), and the stability gate (also alone: ``--gate``). The
+gate of every accepted result is timed in compiled loops over the path's
+solutions (no Python per call): the gate itself (energy Hessian from the
+residual Jacobian the solver has, 6x6 LDL^T, upright test: what newton and
+ufknn sgd add per message), and the residual kernel with and without its
+Jacobian: ufknn lm evaluates its trial points with their Jacobian so that
+the gate has it, which adds the difference per trial (one trial per message
+on the dense path).
 Run: ``.venv/bin/python bench/fk_call_cost.py [--repeats 5] [--waypoints 4000]
 [--breakdown] [--gate]``.
 """
@@ -53,27 +55,33 @@ def _gate_loop(poses, tensions, lengths, wrench_n, use_com, params, jacobians, w
 
 
 @njit
-def _jacobian_loop(poses, tensions, lengths, wrench_n, use_com, params, jacobians, work, repeat):
-    """Evaluate the residuals and Jacobian at every solution ``repeat`` times."""
+def _evaluate_loop(poses, tensions, lengths, wrench_n, use_com, params, jacobians, work, repeat,
+                   want_jacobian):
+    """Evaluate the residuals (and the Jacobian) at every solution ``repeat`` times."""
     n = tensions.shape[1] + 6
     res = np.empty(n)
     mwork = np.empty(MODEL_WORK_SIZE)
     for _ in range(repeat):
         for k in range(poses.shape[0]):
             evaluate_kernel_work(poses[k], tensions[k], lengths[k], wrench_n, use_com, params,
-                                 True, res, jacobians[k], mwork)
+                                 want_jacobian, res, jacobians[k], mwork)
     return 0
 
 
 @njit
-def _both_loop(poses, tensions, lengths, wrench_n, use_com, params, jacobians, work, repeat):
-    """Jacobian then gate, as ufknn lm's stale-Jacobian case."""
-    _jacobian_loop(poses, tensions, lengths, wrench_n, use_com, params, jacobians, work, 1)
-    return _gate_loop(poses, tensions, lengths, wrench_n, use_com, params, jacobians, work, 1)
+def _jacobian_loop(poses, tensions, lengths, wrench_n, use_com, params, jacobians, work, repeat):
+    return _evaluate_loop(poses, tensions, lengths, wrench_n, use_com, params, jacobians, work,
+                          repeat, True)
+
+
+@njit
+def _residual_loop(poses, tensions, lengths, wrench_n, use_com, params, jacobians, work, repeat):
+    return _evaluate_loop(poses, tensions, lengths, wrench_n, use_com, params, jacobians, work,
+                          repeat, False)
 
 
 def _time_gate(model, truth, count, repeats, passes=20):
-    """Seconds per solution of the gate, the Jacobian, and both, per repeat (compiled loops).
+    """Seconds per solution of the gate and of the residual kernel, per repeat (compiled loops).
 
     ``count`` solutions (cache-resident), each loop run ``passes`` times per repeat.
     """
@@ -87,10 +95,10 @@ def _time_gate(model, truth, count, repeats, passes=20):
     args = (poses, tensions, lengths, wrench_n, use_com, model.params, jacobians, work)
     _jacobian_loop(*args, 1)
     refused = _gate_loop(*args, 1)
-    _both_loop(*args, 1)
+    _residual_loop(*args, 1)
     out = {}
-    for name, loop in (('gate', _gate_loop), ('jacobian', _jacobian_loop),
-                       ('jacobian + gate', _both_loop)):
+    for name, loop in (('gate', _gate_loop), ('residuals + Jacobian', _jacobian_loop),
+                       ('residuals only', _residual_loop)):
         times = []
         for _ in range(repeats):
             t0 = time.perf_counter()
@@ -137,7 +145,8 @@ def main(argv=None):
     parser.add_argument('--breakdown', action='store_true',
                         help='also time the default ufknn without iterating and with bad input')
     parser.add_argument('--gate', action='store_true',
-                        help='also time the stability gate per accepted result (compiled loops)')
+                        help='also time the stability gate per accepted result (compiled loops; '
+                             'included in --breakdown)')
     args = parser.parse_args(argv)
     model = KinetostaticModel(load_robot(args.robot))
     path = densify(spiral_path(model, n=50), 1000.0, 0.25)
@@ -167,7 +176,7 @@ def main(argv=None):
         ratio = [r['scipy_lm'] / r[name] for r in per_repeat]
         print(f'{name:24s} {np.median(us):10.2f} {np.median(ratio):10.1f}x   '
               + ' '.join(f'{u:.2f}' for u in us))
-    if args.gate:
+    if args.gate or args.breakdown:
         solutions = min(count, 200)
         gate, refused = _time_gate(model, truth, solutions, args.repeats)
         print(f'stability gate per accepted result, compiled loops over {solutions} solutions x '
@@ -176,6 +185,10 @@ def main(argv=None):
             us = [t * 1e6 for t in times]
             print(f'  {name:22s} {np.median(us):8.3f} us {min(us):8.3f} us   '
                   + ' '.join(f'{u:.3f}' for u in us))
+        added = [g + j - r for g, j, r in zip(gate['gate'], gate['residuals + Jacobian'],
+                                              gate['residuals only'])]
+        print(f'  {"ufknn lm adds":22s} {np.median(added) * 1e6:8.3f} us {min(added) * 1e6:8.3f} us'
+              '   (gate + Jacobian of one trial evaluation; newton and sgd add the gate only)')
 
 
 if __name__ == '__main__':

@@ -64,10 +64,11 @@ def cold_start(model: KinetostaticModel, undeformed_lengths, wrench=None,
     of its analytic energy Hessian).
 
     When none is kept the result is not acceptable and says why: status
-    ``unstable`` (the lowest-energy refused candidate; the message names how
-    many candidates were found and why each was refused), ``slack`` (the
-    starts converged only with a compressed cable; the message names the
-    cable(s)), or ``converged=False`` (no start converged; NaN pose).
+    ``unstable`` if taut candidates were found (the lowest-energy one; the
+    message names how many and why each was refused, and the cables in
+    compression of any other solution), else ``slack`` if some start
+    converged only with cables in compression (the message names them, most
+    compressed first), else ``converged=False`` (no start converged; NaN pose).
     """
     started = time.perf_counter()
     la = as_length_array(undeformed_lengths)
@@ -121,14 +122,14 @@ def cold_start(model: KinetostaticModel, undeformed_lengths, wrench=None,
                              'cold_start', accept_loss)
         result.message = (f'no stable upright equilibrium: '
                           f'{_count(len(refused), "taut equilibri")} found, every one '
-                          f'refused{_refusals(refused)}')
+                          f'refused{_refusals(refused)}{_compressed(model, slack)}')
         return result
     if slack:
         best = min(slack, key=lambda c: c[2])
         return make_result(model, best[0], best[1], la, wrench, total_iterations, started,
                            'cold_start', accept_loss,
-                           message=f'{_count(len(slack), "equilibri")} found, each with a '
-                                   'cable in compression')
+                           message=f'no taut equilibrium: {_count(len(slack), "equilibri")} '
+                                   'found, each with a cable in compression')
     return make_result(model, np.full(6, np.nan), np.full(m, np.nan), la, wrench,
                        total_iterations, started, 'cold_start', accept_loss,
                        message='no equilibrium found from any start')
@@ -147,3 +148,13 @@ def _refusals(refused) -> str:
 def _count(k: int, stem: str) -> str:
     """'1 stable equilibrium', '3 stable equilibria'."""
     return f'{k} {stem}{"um" if k == 1 else "a"}'
+
+
+def _compressed(model: KinetostaticModel, slack) -> str:
+    """'; k more with cables in compression (names)' for the slack solutions, or ''."""
+    if not slack:
+        return ''
+    cables = model.robot.cable_names
+    names = sorted({cables[i] for _, t, _ in slack for i in np.flatnonzero(t < 0)})
+    return (f'; {_count(len(slack), "other equilibri")} with a cable in compression '
+            f'({", ".join(names)})')

@@ -14,6 +14,8 @@ import math
 from numba import njit
 import numpy as np
 
+from . import warmup  # noqa: F401  (first: drops cached kernels built from older sources)
+
 
 @njit(cache=True)
 def eliminate(M, X, tiny):

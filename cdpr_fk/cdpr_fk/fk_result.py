@@ -160,15 +160,19 @@ class FKResult:
 
     @property
     def slack_cables(self) -> list[str]:
-        """Names of the cables whose tension is negative (the model's cable would push)."""
+        """Names of the cables with a negative tension (the model's cable pushes), worst first."""
         names = self.model.robot.cable_names
-        return [names[i] for i in np.flatnonzero(self.tensions < 0.0)]
+        return [names[i] for i in self._slack_order()]
+
+    def _slack_order(self) -> np.ndarray:
+        """Return the indices of the negative tensions, most negative first."""
+        slack = np.flatnonzero(self.tensions < 0.0)
+        return slack[np.argsort(self.tensions[slack], kind='stable')]
 
     def slack_cables_text(self) -> str:
         """Return one clause naming the slack cables and their tensions."""
         names = self.model.robot.cable_names
-        items = ', '.join(f'{names[i]} ({self.tensions[i]:.3g} N)'
-                          for i in np.flatnonzero(self.tensions < 0.0))
+        items = ', '.join(f'{names[i]} ({self.tensions[i]:.3g} N)' for i in self._slack_order())
         return f'no taut equilibrium: cable(s) went slack: {items}'
 
     @property

@@ -15,6 +15,7 @@ import math
 from numba import njit
 import numpy as np
 
+from . import warmup  # noqa: F401  (first: drops cached kernels built from older sources)
 from .rotation import rotation_into
 
 

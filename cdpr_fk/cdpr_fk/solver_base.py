@@ -22,7 +22,8 @@ import numpy as np
 from .fk_result import _finite_taut_plausible, FKResult, make_result  # noqa: F401
 from .fused_output import (  # noqa: F401
     _finite, _positive_and_finite, finish_output, finish_work_size, message_input_ok,
-    OUT_STATUS, output_size, output_tail, write_invalid_output)
+    OUT_ITERATIONS, OUT_LOSS, OUT_STATUS, OUT_STEPS, output_size, output_tail,
+    write_invalid_output)
 from .kinetostatics import KinetostaticModel
 from .status import (  # noqa: F401
     DEFAULT_ACCEPT_LOSS, MAX_STRAIN, STABILITY_PIVOT_MIN, STATUS_DEGENERATE_PULLEY,

@@ -119,6 +119,7 @@ def warm_up(model: KinetostaticModel | None = None) -> float:
     # the stability gate of the Python paths (lsq, the cold start's candidates)
     model.instability(pose, tensions, lengths)
     model.stiffness_matrix(pose, tensions, lengths)
+    model.energy_gradient(pose, lengths)    # the finite-difference reference's (diagnostics)
     # FKResult's acceptance test, whatever the solves above returned
     _finite_taut_plausible(np.ascontiguousarray(pose), np.ascontiguousarray(tensions),
                            np.ascontiguousarray(model.axial_stiffness), MAX_STRAIN)

@@ -11,10 +11,19 @@ script does it on demand (e.g. after an install with
 
 :func:`kernel_cache_missing` tells ``fk_node`` whether its start-up is about
 to compile, so it can say so in its log instead of going silent.
+
+numba keys each module's cache by that module's source file only, so a
+kernel that calls (and inlines) a kernel of another module keeps stale
+machine code when only the other module changes. :func:`drop_stale_kernel_caches`
+(run when the package is imported, before any kernel loads) keeps a stamp
+with, per kernel module, a hash of its source and of the package modules it
+imports (transitively), and deletes that module's cached kernels when it
+differs.
 """
 from __future__ import annotations
 
 import argparse
+import hashlib
 import os
 from pathlib import Path
 import re
@@ -22,11 +31,21 @@ import sys
 
 #: A numba kernel cached on disk, as the modules declare it: ``@njit(cache=True...)``.
 _CACHED_KERNEL = re.compile(r'^@(?:numba\.)?n?jit\([^)]*\bcache=True', re.MULTILINE)
+#: Any numba kernel (cached or not: an uncached one is inlined into cached callers too).
+_ANY_KERNEL = re.compile(r'^\s*[^#\n]*\bn?jit\(', re.MULTILINE)
+#: A relative import of a package module: ``from .name import``.
+_RELATIVE_IMPORT = re.compile(r'^\s*from \.(\w+) import', re.MULTILINE)
+#: Where the hash of the kernel sources of the cached machine code is kept, per cache directory.
+STAMP_NAME = 'cdpr_fk_kernel_sources.txt'
+
+
+def _package_dir(package_dir) -> Path:
+    return Path(package_dir) if package_dir is not None else Path(__file__).resolve().parent
 
 
 def kernel_modules(package_dir: Path | None = None) -> list[Path]:
     """Return the modules of the package that define disk-cached numba kernels."""
-    root = Path(package_dir) if package_dir is not None else Path(__file__).resolve().parent
+    root = _package_dir(package_dir)
     out = []
     for path in sorted(root.glob('*.py')):
         try:
@@ -37,27 +56,162 @@ def kernel_modules(package_dir: Path | None = None) -> list[Path]:
     return out
 
 
+def _sources(root: Path) -> dict[str, str]:
+    out = {}
+    for path in sorted(root.glob('*.py')):
+        try:
+            out[path.stem] = path.read_text(encoding='utf-8')
+        except OSError:
+            continue
+    return out
+
+
+def kernel_dependencies(package_dir: Path | None = None) -> dict[str, list[str]]:
+    """
+    Map each module that defines a numba kernel to the modules its machine code depends on.
+
+    The module itself and every package module it imports, transitively
+    (``from .name import``): a kernel inlines its callees and freezes the
+    constants it reads. Names are module stems, sorted.
+    """
+    sources = _sources(_package_dir(package_dir))
+    out = {}
+    for name, text in sources.items():
+        if not _ANY_KERNEL.search(text):
+            continue
+        todo, keep = [name], set()
+        while todo:
+            dep = todo.pop()
+            if dep in keep or dep not in sources:
+                continue
+            keep.add(dep)
+            todo.extend(_RELATIVE_IMPORT.findall(sources[dep]))
+        out[name] = sorted(keep)
+    return out
+
+
+def kernel_source_modules(package_dir: Path | None = None) -> list[Path]:
+    """Return every module some cached machine code depends on (:func:`kernel_dependencies`)."""
+    root = _package_dir(package_dir)
+    names = set().union(set(), *kernel_dependencies(root).values())
+    return [root / f'{name}.py' for name in sorted(names)]
+
+
+def kernel_source_hashes(package_dir: Path | None = None) -> dict[str, str]:
+    """
+    Return the SHA-256 (hex) of each kernel module's dependencies' sources.
+
+    One entry per module of :func:`kernel_dependencies`: it changes exactly
+    when the source of that module or of a module it depends on changes.
+    """
+    root = _package_dir(package_dir)
+    sources = _sources(root)
+    out = {}
+    for name, deps in kernel_dependencies(root).items():
+        digest = hashlib.sha256()
+        for dep in deps:
+            digest.update(f'{dep}.py\0'.encode() + sources[dep].encode('utf-8') + b'\0')
+        out[name] = digest.hexdigest()
+    return out
+
+
+def _read_stamp(path: Path) -> dict[str, str]:
+    try:
+        return dict(line.split(' ', 1) for line in path.read_text(encoding='ascii').split('\n')
+                    if ' ' in line)
+    except (OSError, ValueError):
+        return {}
+
+
+def kernel_cache_dirs(package_dir: Path | None = None) -> list[Path]:
+    """
+    Return the directories numba may cache the package's kernels in, as numba chooses them.
+
+    ``NUMBA_CACHE_DIR/<dir>_<sha1 of the package path>`` if that variable is
+    set, the package's ``__pycache__``, and the user-wide fallback numba
+    takes when ``__pycache__`` is not writable (``~/.cache/numba/...``).
+    """
+    root = _package_dir(package_dir).resolve()
+    subpath = f'{root.name}_{hashlib.sha1(str(root).encode()).hexdigest()}'
+    dirs = []
+    if os.environ.get('NUMBA_CACHE_DIR'):
+        dirs.append(Path(os.environ['NUMBA_CACHE_DIR']) / subpath)
+    dirs.append(root / '__pycache__')
+    user_cache = os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'),
+                                                                  '.cache')
+    dirs.append(Path(user_cache) / 'numba' / subpath)
+    return dirs
+
+
+def drop_stale_kernel_caches(package_dir: Path | None = None) -> list[Path]:
+    """
+    Delete the cached kernels built from older sources; return the files deleted.
+
+    Compares :func:`kernel_source_hashes` with the stamp in each of
+    :func:`kernel_cache_dirs` (one line ``<module> <hash>`` per kernel
+    module): for every module whose entry differs or is missing, its
+    ``<module>.*.nbi`` / ``.nbc`` files there are deleted, so its kernels are
+    compiled again from the current sources (numba itself only notices a
+    change of the module's own file); then the stamp is rewritten. Errors
+    (a read-only tree) are ignored: numba then compiles in memory.
+    """
+    hashes = None
+    removed = []
+    for cache_dir in kernel_cache_dirs(package_dir):
+        if not cache_dir.is_dir():
+            continue
+        hashes = hashes or kernel_source_hashes(package_dir)
+        stamp = cache_dir / STAMP_NAME
+        old = _read_stamp(stamp)
+        stale = [name for name, digest in hashes.items() if old.get(name) != digest]
+        if not stale:
+            continue
+        for name in stale:
+            for path in sorted(cache_dir.glob(f'{name}.*.nb[ic]')):
+                try:
+                    path.unlink()
+                    removed.append(path)
+                except OSError:
+                    pass
+        try:
+            lines = [f'{name} {digest}\n' for name, digest in sorted(hashes.items())]
+            stamp.write_text(''.join(lines), encoding='ascii')
+        except OSError:
+            pass
+    return removed
+
+
 def kernel_cache_missing(package_dir: Path | None = None) -> list[str] | None:
     """
     Return the kernel modules whose numba cache is absent or older than the source.
 
     An empty list means the next start loads cached machine code (< 1 s);
     ``None`` means it cannot be told (``NUMBA_CACHE_DIR`` moves the cache).
-    The check is by file presence and modification time, as numba's own
-    cache index is keyed by the source file's time stamp.
+    A module counts as missing when its entry in the cache's stamp
+    (:func:`drop_stale_kernel_caches`) is not that of the current sources,
+    or when its cache files are absent or older than its source (numba's own
+    cache index is keyed by the source file's time stamp).
     """
     if os.environ.get('NUMBA_CACHE_DIR'):
         return None
+    root = _package_dir(package_dir)
+    stamp = _read_stamp(root / '__pycache__' / STAMP_NAME)
+    hashes = kernel_source_hashes(root)
     missing = []
-    for module in kernel_modules(package_dir):
+    for module in kernel_modules(root):
         index = list((module.parent / '__pycache__').glob(f'{module.stem}.*.nbi'))
         try:
             fresh = index and max(p.stat().st_mtime for p in index) >= module.stat().st_mtime
         except OSError:
             fresh = False
-        if not fresh:
+        if not fresh or stamp.get(module.stem) != hashes.get(module.stem):
             missing.append(module.name)
     return missing
+
+
+#: The cached kernels deleted when this module was imported (the package's modules with
+#: kernels import it first, so that this runs before any kernel loads).
+DROPPED_AT_IMPORT = drop_stale_kernel_caches()
 
 
 def main(argv=None) -> int:

@@ -26,9 +26,17 @@ model = KinetostaticModel(robot)
 solvers.warm_up(model)
 processor = FkProcessor(robot, solver=sys.argv[2])
 
+import importlib
+from pathlib import Path
+# every module of the core (the split modules included), found on disk
+CORE = [importlib.import_module(f'cdpr_fk.{p.stem}')
+        for p in sorted(Path(kinetostatics.__file__).parent.glob('*.py'))
+        if p.stem not in ('__init__', 'demo', 'report')]
+
+
 def compiled():
     out = {}
-    for mod in (kinetostatics, parameters, solver_base, solvers, ufknn, uncertainty):
+    for mod in CORE:
         for name, obj in vars(mod).items():
             if isinstance(obj, CPUDispatcher):
                 out[f'{mod.__name__}.{name}'] = len(obj.signatures)
