@@ -152,12 +152,22 @@ def drop_stale_kernel_caches(package_dir: Path | None = None) -> list[Path]:
     module): for every module whose entry differs or is missing, its
     ``<module>.*.nbi`` / ``.nbc`` files there are deleted, so its kernels are
     compiled again from the current sources (numba itself only notices a
-    change of the module's own file); then the stamp is rewritten. Errors
-    (a read-only tree) are ignored: numba then compiles in memory.
+    change of the module's own file); then the stamp is rewritten. The
+    directories numba writes to first are created (a fresh install has no
+    ``__pycache__`` yet), the user-wide fallback only checked. Errors (a
+    read-only tree) are ignored: numba then compiles in memory.
     """
     hashes = None
     removed = []
-    for cache_dir in kernel_cache_dirs(package_dir):
+    dirs = kernel_cache_dirs(package_dir)
+    for k, cache_dir in enumerate(dirs):
+        if k < len(dirs) - 1:
+            # where numba will write (NUMBA_CACHE_DIR's, __pycache__): a stamp now, so that
+            # the caches it writes later are not taken for stale ones
+            try:
+                cache_dir.mkdir(parents=True, exist_ok=True)
+            except OSError:
+                pass
         if not cache_dir.is_dir():
             continue
         hashes = hashes or kernel_source_hashes(package_dir)

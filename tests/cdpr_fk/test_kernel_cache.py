@@ -75,6 +75,19 @@ def test_an_edited_kernel_source_drops_every_cached_kernel(tmp_path, monkeypatch
     assert warmup.drop_stale_kernel_caches(pkg) == []
 
 
+def test_a_fresh_install_gets_its_stamp_before_numba_writes(tmp_path, monkeypatch):
+    """No __pycache__ yet (a fresh install): the stamp is written there first, so the caches
+    numba writes next are current, not dropped by the next start."""
+    monkeypatch.delenv('NUMBA_CACHE_DIR', raising=False)
+    monkeypatch.setenv('XDG_CACHE_HOME', str(tmp_path / 'user_cache'))
+    pkg = _package(tmp_path)
+    assert warmup.drop_stale_kernel_caches(pkg) == []
+    assert (pkg / '__pycache__' / warmup.STAMP_NAME).exists()
+    files = _fake_caches(pkg / '__pycache__')                     # numba compiles and writes
+    assert warmup.drop_stale_kernel_caches(pkg) == [] and all(p.exists() for p in files)
+    assert not (tmp_path / 'user_cache').exists()                 # the fallback is not created
+
+
 RUN = r'''
 import sys
 from pathlib import Path
