@@ -68,8 +68,8 @@ def test_build_compiled_the_kernels_into_the_install_space(install):
                          capture_output=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert str(pkg) in out.stdout, 'the installed copy was checked'
-    assert "'solvers.py'" in out.stdout and out.stdout.rstrip().endswith('[]'), out.stdout
-    assert list((pkg / '__pycache__').glob('solvers.*.nbi'))
+    assert "'newton.py'" in out.stdout and out.stdout.rstrip().endswith('[]'), out.stdout
+    assert list((pkg / '__pycache__').glob('newton.*.nbi'))
 
 
 @pytest.mark.ros
