@@ -46,12 +46,12 @@ def layout_offsets(layout) -> tuple[tuple[int, ...], int]:
  _CM, _NV, _QV), MODEL_WORK_SIZE = layout_offsets(MODEL_WORK_LAYOUT)
 
 
-@njit(cache=True, inline='always')
+@njit(inline='always')
 def _mat3(work, start):
     return work[start:start + 9].reshape((3, 3))
 
 
-@njit(cache=True, inline='always')
+@njit(inline='always')
 def _vec3(work, start):
     return work[start:start + 3]
 

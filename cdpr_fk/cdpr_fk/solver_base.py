@@ -82,14 +82,14 @@ class PackedArrays:
             self.views.append(self.blob[starts[k]:starts[k] + size].reshape(shape))
 
 
-@njit(cache=True, inline='always')
+@njit(inline='always')
 def segment(blob, k):
     """Segment k of a :class:`PackedArrays` blob, 1-D view."""
     start = int(blob[3 * k])
     return blob[start:start + int(blob[3 * k + 1])]
 
 
-@njit(cache=True, inline='always')
+@njit(inline='always')
 def segment2d(blob, k):
     """Segment k of a :class:`PackedArrays` blob, (rows, size / rows) view."""
     start = int(blob[3 * k])
