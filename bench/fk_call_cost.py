@@ -80,7 +80,7 @@ def _residual_loop(poses, tensions, lengths, wrench_n, use_com, params, jacobian
                           repeat, False)
 
 
-def _time_gate(model, truth, count, repeats, passes=20):
+def _time_gate(model, truth, count, repeats, passes=100):
     """Seconds per solution of the gate and of the residual kernel, per repeat (compiled loops).
 
     ``count`` solutions (cache-resident), each loop run ``passes`` times per repeat.
@@ -96,16 +96,14 @@ def _time_gate(model, truth, count, repeats, passes=20):
     _jacobian_loop(*args, 1)
     refused = _gate_loop(*args, 1)
     _residual_loop(*args, 1)
-    out = {}
-    for name, loop in (('gate', _gate_loop), ('residuals + Jacobian', _jacobian_loop),
-                       ('residuals only', _residual_loop)):
-        times = []
-        for _ in range(repeats):
+    loops = (('gate', _gate_loop), ('residuals + Jacobian', _jacobian_loop),
+             ('residuals only', _residual_loop))
+    out = {name: [] for name, _ in loops}
+    for _ in range(repeats):                  # interleaved, as the entries above
+        for name, loop in loops:
             t0 = time.perf_counter()
-            for _ in range(passes):
-                loop(*args, 1)
-            times.append((time.perf_counter() - t0) / (count * passes))
-        out[name] = times
+            loop(*args, passes)
+            out[name].append((time.perf_counter() - t0) / (count * passes))
     return out, refused
 
 
@@ -180,15 +178,16 @@ def main(argv=None):
         solutions = min(count, 200)
         gate, refused = _time_gate(model, truth, solutions, args.repeats)
         print(f'stability gate per accepted result, compiled loops over {solutions} solutions x '
-              f'20 passes ({refused} refused), {model.num_cables} cables; median, min, per repeat:')
+              f'100 passes ({refused} refused), {model.num_cables} cables; median, min, per repeat:')
         for name, times in gate.items():
             us = [t * 1e6 for t in times]
             print(f'  {name:22s} {np.median(us):8.3f} us {min(us):8.3f} us   '
                   + ' '.join(f'{u:.3f}' for u in us))
-        added = [g + j - r for g, j, r in zip(gate['gate'], gate['residuals + Jacobian'],
-                                              gate['residuals only'])]
-        print(f'  {"ufknn lm adds":22s} {np.median(added) * 1e6:8.3f} us {min(added) * 1e6:8.3f} us'
-              '   (gate + Jacobian of one trial evaluation; newton and sgd add the gate only)')
+        # from the fastest repeat of each (the least disturbed on a shared machine)
+        added = (min(gate['gate']) + min(gate['residuals + Jacobian'])
+                 - min(gate['residuals only']))
+        print(f'  {"ufknn lm adds":22s} {added * 1e6:8.3f} us (from the minima: the gate and the '
+              'Jacobian of one trial evaluation; newton and sgd add the gate only)')
 
 
 if __name__ == '__main__':
