@@ -38,6 +38,8 @@ from .pulleys import (  # noqa: F401
     PULLEY_AXIS_EPS, pulley_states)
 from .robot import Robot
 from .rotation import angular_velocity_map, rotation_and_derivatives, rotation_matrix  # noqa: F401
+from .status import STABILITY_PIVOT_MIN
+from .stiffness import stability_code, stiffness_into, stiffness_work_size
 
 POSE_SIZE = 6
 
@@ -247,6 +249,22 @@ class KinetostaticModel:
         """Residuals (m+6,) and their Jacobian (m+6, 6+m) w.r.t. ``[pose, tensions]``."""
         return self._evaluate(pose, tensions, undeformed_lengths, wrench, jacobian=True)
 
+    def residual_scales(self) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Return the residuals' row scales: to physical units, to the model's normalization.
+
+        The model's residuals are the physical ones ``[l_hat - xi (m); f_e - F
+        (N); tau_e - T (N m)]`` times ``[1/r (m); ws (3); ws/r (3)]`` with
+        ws = sqrt(mu) / (m_E g) (eq. 10); the first array is the inverse
+        ``[r; 1/ws; r/ws]``, written out rather than divided so that both
+        are exact to the last bit where they can be. Both (m+6,).
+        """
+        m = self.num_cables
+        ws, r = self.wrench_scale, self.r
+        to_physical = np.concatenate([np.full(m, r), np.full(3, 1.0 / ws), np.full(3, r / ws)])
+        to_normalized = np.concatenate([np.full(m, 1.0 / r), np.full(3, ws), np.full(3, ws / r)])
+        return to_physical, to_normalized
+
     def split_residuals(self, residuals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Residuals -> (length residuals (m,) in m, wrench residuals (6,) in N and N m)."""
         m = self.num_cables
@@ -335,3 +353,47 @@ class KinetostaticModel:
         and order of magnitude are meaningful.
         """
         return float(np.linalg.eigvalsh(self.energy_hessian(pose, undeformed_lengths, wrench))[0])
+
+    def stiffness_matrix(self, pose, tensions, undeformed_lengths, wrench=None) -> np.ndarray:
+        """
+        Energy Hessian at fixed undeformed lengths, analytic, (6, 6), at an equilibrium.
+
+        From the residual Jacobian with the tensions eliminated
+        (:func:`cdpr_fk.stiffness.stiffness_into`): the same matrix as
+        :meth:`energy_hessian` (finite differences) where (pose, tensions)
+        solve the model for these lengths and this wrench; pose coordinates
+        [x, y, z, phi, theta, psi] (N/m, N/rad, N m/rad^2). NaN if the
+        tension block is singular.
+        """
+        pose = np.ascontiguousarray(pose, dtype=float)
+        J = self.residuals_and_jacobian(pose, tensions, undeformed_lengths, wrench)[1]
+        H = np.empty(36)
+        if not stiffness_into(J, pose, self.params, np.empty(stiffness_work_size(self.num_cables)),
+                              H):
+            H[:] = np.nan
+        return H.reshape(6, 6)
+
+    def instability(self, pose, tensions, undeformed_lengths, wrench=None) -> tuple[str, float]:
+        """
+        Why an equilibrium is refused by the stability gate: ('' if stable and upright, ...).
+
+        The gate of the compiled entries (:func:`cdpr_fk.stiffness.stability_code`):
+        flipped (the platform's z axis points down), or an energy Hessian
+        (:meth:`stiffness_matrix`) that is not positive definite. Returns the
+        reason (one sentence with the value, '' when it passes) and the
+        smallest eigenvalue of the Hessian (nan when it passes: not computed).
+        """
+        pose = np.ascontiguousarray(pose, dtype=float)
+        J = self.residuals_and_jacobian(pose, tensions, undeformed_lengths, wrench)[1]
+        code, value = stability_code(J, pose, self.params, STABILITY_PIVOT_MIN,
+                                     np.empty(stiffness_work_size(self.num_cables)))
+        if code == 0:
+            return '', float('nan')
+        H = self.stiffness_matrix(pose, tensions, undeformed_lengths, wrench)
+        eig = float(np.linalg.eigvalsh(H)[0]) if np.isfinite(H).all() else float('nan')
+        if code == 1:
+            return (f"flipped: the platform's z axis points down (R[2,2] = {value:.3f}, "
+                    f'roll {np.degrees(pose[3]):.1f} deg, pitch {np.degrees(pose[4]):.1f} deg)',
+                    eig)
+        return (f'unstable equilibrium: the energy Hessian is not positive definite (smallest '
+                f'eigenvalue {eig:.4g} in pose coordinates N/m, N/rad, N m/rad^2)', eig)
