@@ -239,8 +239,8 @@ class StaticEstimator:
             self._record(result)
             if result.acceptable:
                 return result
-            self._log('warn', 'initial_pose', f'initial_pose did not converge ({result.message}); '
-                                              'trying a cold start')
+            self._log('warn', 'initial_pose',
+                      f'initial_pose {self._seed_failure(result)}; trying a cold start')
         self.cold_starts += 1
         cs = cold_start(self.model, lengths, wrench)
         self._record(cs)
@@ -257,6 +257,13 @@ class StaticEstimator:
         self._log('warn', 'cold_start', f'{self.solver_name} did not reproduce the cold-start '
                                         f'pose ({result.message}); publishing the cold start')
         return cs
+
+    def _seed_failure(self, result) -> str:
+        """Say why a seed pose gave nothing to publish (an unstable landing is counted)."""
+        if result.status == STATUS_UNSTABLE:
+            self.failed[STATUS_UNSTABLE] += 1
+            return f'led to an unstable equilibrium, not published ({result.message})'
+        return f'did not converge ({result.message})'
 
     def _record(self, result) -> None:
         self._last_result = result
@@ -372,8 +379,8 @@ class StaticEstimator:
                 self._seed_request = None
                 self._log('info', 'initialpose', f'solved from initialpose ({result.message})')
                 return result
-            self._log('warn', 'initialpose', f'initialpose did not converge ({result.message}); '
-                                             'trying a cold start')
+            self._log('warn', 'initialpose',
+                      f'initialpose {self._seed_failure(result)}; trying a cold start')
         result = self._seed(lengths, wrench, use_initial_pose=False)
         if result is not None:
             self._seed_request = None

@@ -4,9 +4,11 @@ fk_node's ~/reset, initialpose, cable_markers and TF over real topics and servic
 For one set of cable lengths the packaged 4-cable robot has several taut
 equilibria: the stable one a cold start finds (z = 1.199 m) and, among
 others, an unstable one with the platform turned half a turn and lifted
-(z = 2.354 m, yaw = pi, tensions 160-200 N). Both were found by Newton from
-random starts (cdpr_fk.solvers.newton_solve); the node must follow whichever
-one it is told to.
+(z = 2.354 m, yaw = pi, tensions 160-200 N; smallest energy-Hessian
+eigenvalue -127). Both were found by Newton from random starts
+(cdpr_fk.solvers.newton_solve). An initialpose chooses the branch the node
+solves from; one that leads to the unstable equilibrium is refused (status
+``unstable``, never published) and the node falls back to a cold start.
 """
 import math
 from pathlib import Path
@@ -82,23 +84,32 @@ def test_reset_and_initialpose_choose_the_equilibrium_branch(lengths, executor):
             assert z == pytest.approx(STABLE_Z, abs=1e-3) and not twisted
             c.wait_status('cold starts', '1')
 
-            # initialpose near the twisted branch: this message and the next are on it
+            # initialpose near the twisted branch: it converges to the unstable
+            # equilibrium, which is refused; a cold start publishes the stable one
             init_pub.publish(_initial_pose_msg(TWISTED_GUESS))
             c.wait_status('pending seed', 'initialpose')
             for _ in range(2):
                 z, twisted = solve()
-                assert twisted, (f'z = {z}; nodes in this domain: '
-                                 f'{node.get_node_names_and_namespaces()}; the node said: '
-                                 + stop_node(proc)[1])
-                assert z == pytest.approx(TWISTED_Z, abs=1e-3)
-            c.wait_status('initial poses used', '1')
-            assert c.latest_status()['cold starts'] == '1', 'solved from initialpose, not cold'
+                assert not twisted and z == pytest.approx(STABLE_Z, abs=1e-3), (
+                    f'z = {z}; nodes in this domain: {node.get_node_names_and_namespaces()}; '
+                    'the node said: ' + stop_node(proc)[1])
+            c.wait_status('cold starts', '2')
+            assert c.latest_status()['failed unstable'] == '1'
+            assert c.latest_status()['initial poses used'] == '0'
 
-            # an initialpose in another frame is rejected: the branch is kept
-            init_pub.publish(_initial_pose_msg(POSE, frame_id='map'))
+            # initialpose near the stable branch: solved from it, no cold start
+            init_pub.publish(_initial_pose_msg(POSE + [0.01, -0.01, -0.02, 0.0, 0.0, 0.02]))
+            c.wait_status('pending seed', 'initialpose')
+            z, twisted = solve()
+            assert not twisted and z == pytest.approx(STABLE_Z, abs=1e-3)
+            c.wait_status('initial poses used', '1')
+            assert c.latest_status()['cold starts'] == '2', 'solved from initialpose, not cold'
+
+            # an initialpose in another frame is rejected: the warm start is kept
+            init_pub.publish(_initial_pose_msg(TWISTED_GUESS, frame_id='map'))
             c.wait_status('rejected bad_initialpose', '1')
             z, twisted = solve()
-            assert twisted
+            assert not twisted and c.latest_status()['pending seed'] == 'none'
 
             # ~/reset: the next message is solved by a cold start -> the stable branch
             future = reset.call_async(Trigger.Request())
@@ -107,7 +118,7 @@ def test_reset_and_initialpose_choose_the_equilibrium_branch(lengths, executor):
             c.wait_status('pending seed', 'cold start')
             z, twisted = solve()
             assert z == pytest.approx(STABLE_Z, abs=1e-3) and not twisted
-            c.wait_status('cold starts', '2')
+            c.wait_status('cold starts', '3')
             assert c.latest_status()['resets'] == '1'
             assert c.latest_status()['pending seed'] == 'none'
         finally:
