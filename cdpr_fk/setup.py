@@ -75,6 +75,7 @@ setup(
             'cdpr_sim = cdpr_fk.nodes.sim_recording:main',
             'cdpr_calibrate = cdpr_fk.tools.calibrate:main',
             'cdpr_fk_warmup = cdpr_fk.warmup:main',
+            'cdpr_fk_batch = cdpr_fk.tools.fk_batch:main',
         ],
     },
     cmdclass={'install': InstallAndCompileKernels},

@@ -71,6 +71,9 @@ class TopicInfo:
     message_count: int
     serialization_format: str   #: 'cdr' for every ROS 2 bag
     offered_qos: tuple = ()
+    #: (encoding 'ros2msg' or 'ros2idl', text) of the definition stored in the bag, or
+    #: ('', '') when the bag stores none (older sqlite3 bags)
+    definition: tuple = ('', '')
 
 
 class BagMessage(NamedTuple):
@@ -97,6 +100,16 @@ def _zstd_decompress(data: bytes) -> bytes:
     else:
         from backports import zstd
     return zstd.decompress(data)
+
+
+def _definition(connections) -> tuple:
+    from rosbags.interfaces import MessageDefinitionFormat
+    encodings = {MessageDefinitionFormat.MSG: 'ros2msg', MessageDefinitionFormat.IDL: 'ros2idl'}
+    for conn in connections:
+        msgdef = getattr(conn, 'msgdef', None)
+        if msgdef is not None and msgdef.data and msgdef.format in encodings:
+            return encodings[msgdef.format], msgdef.data
+    return '', ''
 
 
 def _qos_dicts(connections) -> tuple:
@@ -267,7 +280,8 @@ class Bag:
             formats = sorted({getattr(c.ext, 'serialization_format', 'cdr') for c in conns})
             topics[name] = TopicInfo(
                 name=name, type_name=types[0], message_count=sum(int(c.msgcount) for c in conns),
-                serialization_format=','.join(formats), offered_qos=_qos_dicts(conns))
+                serialization_format=','.join(formats), offered_qos=_qos_dicts(conns),
+                definition=_definition(conns))
         self.topics = topics
         self.files = tuple(s.file for s in self._storages)
 
