@@ -25,10 +25,11 @@ Sensor models (``--noise``, seeded numpy Generator):
 
 Beside ``<name>.mcap`` it writes ``<name>.yaml``: robot file, command, seed,
 protocol, noise settings and ``simulated: true``. These are not hardware data.
-The same command gives the same bytes (every message is its exact CDR, see
-:mod:`cdpr_msgs_py.mcap_io`). ``cdpr_sim --regenerate SIDECAR.yaml ...`` (what
-``make recordings`` runs from the repository root) re-runs the command stored
-in each sidecar.
+The same command gives the same decoded values within 1e-12 on any machine and
+the same bytes where the numerics match (``docs/recordings.md``; every message
+is its exact CDR, see :mod:`cdpr_msgs_py.mcap_io`). ``cdpr_sim --regenerate
+SIDECAR.yaml ...`` (what ``make recordings`` runs from the repository root)
+re-runs the command stored in each sidecar.
 """
 from __future__ import annotations
 
@@ -41,7 +42,7 @@ import sys
 import numpy as np
 import yaml
 
-from . import sim_sensors
+from . import sim_lab, sim_sensors
 
 PATHS = ('spiral', 'spiral-dense', 'static-poses', 'calibration-poses')
 PROTOCOLS = ('gravity', 'fixed_tension')
@@ -394,6 +395,7 @@ def parse_args(argv=None):
                     help='calibration-poses: number of random static poses (default 40)')
     ap.add_argument('--out', required=True, help='output .mcap path')
     sim_sensors.add_arguments(ap)
+    sim_lab.add_arguments(ap)
     return ap.parse_args(argv)
 
 
@@ -457,6 +459,8 @@ def main(argv=None) -> int:
     command = 'cdpr_sim ' + ' '.join(shlex.quote(a) for a in argv_list)
     if sim_sensors.requested(args):
         return sim_sensors.main(args, robot, noise, tolerances, command)
+    if args.lab:
+        return sim_lab.run(args, robot, noise, tolerances, command)
     try:
         side = generate(robot, path=args.path, protocol=args.protocol, rate=args.rate,
                         seed=args.seed, noise=noise, out=args.out, n=args.n, speed=args.speed,
