@@ -38,7 +38,8 @@ from cdpr_fk.registration import GROUPS, Registration, RegistrationError
 from cdpr_fk.report_collector import Collector, LabSettings, write_extra_figures
 import numpy as np
 
-__all__ = ['Collector', 'LabSettings', 'lab_settings', 'main']
+__all__ = ['Collector', 'LabSettings', 'lab_settings', 'main', 'message_handlers',
+           'write_report']
 
 NODE_NAME = 'cdpr_compare'
 DEFAULTS = {
@@ -174,8 +175,17 @@ def _status_value(msg, status_name: str, key: str):
     return None
 
 
-def _subscribe(node, col: Collector, qos_profile, touch, log) -> None:
-    """All subscriptions of compare_node, storing into ``col``."""
+def message_handlers(col: Collector, touch, log) -> list:
+    """
+    Return ``[(message class, topic, handler(msg)), ...]``: what compare_node scores.
+
+    Each handler stores its message into ``col``.
+
+    No rclpy here (the node subscribes them; ``cdpr_fk_batch --report-dir``
+    calls the same handlers with the messages of a bag). Topics as the node
+    names them: relative ones resolve in its namespace; ``/diagnostics`` last.
+    ``log.warning(text, throttle_duration_sec=...)`` takes the warnings.
+    """
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
     from nav_msgs.msg import Odometry
@@ -227,17 +237,23 @@ def _subscribe(node, col: Collector, qos_profile, touch, log) -> None:
         if value is not None:
             col.dynamics_model(value)
 
-    for cls, topic, cb in (
-            (PoseStamped, topics.PLATFORM_POSE, on_fk_pose),
+    return [(PoseStamped, topics.PLATFORM_POSE, on_fk_pose),
             (JointState, topics.CABLE_TENSIONS, on_fk_tensions),
             (PoseStamped, topics.LASER_TRACKER_POSE, on_gt_pose),
             (JointState, topics.LOAD_CELLS_TENSIONS, on_gt_tensions),
             (PoseWithCovarianceStamped, topics.PLATFORM_POSE_WITH_COVARIANCE,
              on_pose_covariance),
             (Odometry, topics.PLATFORM_ODOMETRY, on_odometry),
-            (TwistStamped, topics.LASER_TRACKER_TWIST, on_gt_twist)):
-        node.create_subscription(cls, topic, cb, qos_profile)
-    node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics, 10)
+            (TwistStamped, topics.LASER_TRACKER_TWIST, on_gt_twist),
+            (DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics)]
+
+
+def _subscribe(node, col: Collector, qos_profile, touch, log) -> None:
+    """All subscriptions of compare_node, storing into ``col``."""
+    from cdpr_msgs_py import topics
+    for cls, topic, cb in message_handlers(col, touch, log):
+        node.create_subscription(cls, topic, cb, 10 if topic == topics.DIAGNOSTICS
+                                 else qos_profile)
 
 
 def _declare(node) -> dict:
@@ -250,8 +266,12 @@ def _declare(node) -> dict:
     return {name: node.get_parameter(name).value for name in DEFAULTS}
 
 
-def _write(col: Collector, report_dir: Path, robot_path: str, expected: int, log) -> int:
-    """Write the report (falling back to a temp dir), print the table; return the exit code."""
+def write_report(col: Collector, report_dir: Path, robot_path: str, expected: int, log) -> int:
+    """
+    Write the report (falling back to a temp dir), print the table; return the exit code.
+
+    No rclpy: ``log.warning(text)`` takes the warnings (``cdpr_fk_batch`` calls it too).
+    """
     summary = col.summary({'robot_description': robot_path or None})
     if summary.get('covariance') is not None:
         summary['covariance']['figure'] = None
@@ -388,7 +408,7 @@ def main(args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     try:
-        code = _write(col, report_dir, robot_path, expected, log)
+        code = write_report(col, report_dir, robot_path, expected, log)
     except Exception as exc:
         print(f'[{NODE_NAME}] error: writing the report failed: '
               f'{exc.__class__.__name__}: {exc}', file=sys.stderr, flush=True)
