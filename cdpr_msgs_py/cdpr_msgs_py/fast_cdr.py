@@ -241,7 +241,7 @@ def _double_sequence(data, offset: int, little: bool) -> tuple[np.ndarray, int]:
 class _Layout:
     """Where the arrays of a JointState are, for messages of one size, name block and counts."""
 
-    __slots__ = ('size', 'key', 'stamp', 'dtype', 'arrays', 'words', 'msg')
+    __slots__ = ('size', 'key', 'stamp', 'dtype', 'arrays', 'count_words', 'msg')
 
     def __init__(self, data, little: bool, msg: JointState, arrays, count_words):
         self.size, self.stamp, self.dtype, self.msg = len(data), _STAMP[little], _F8[little], msg
@@ -249,16 +249,15 @@ class _Layout:
         #: (field, offset, count) of the non-empty arrays
         self.arrays = tuple((f, off, n) for f, (off, n) in
                             zip(('position', 'velocity', 'effort'), arrays) if n)
-        # the velocity and effort counts: one run of bytes when velocity is empty (adjacent)
+        # the velocity and effort counts (the size alone does not tell them: bytes may
+        # follow the message, as rclpy's serialize_message leaves 8 after a JointState)
         v, e = count_words[1:]
-        end = e + 4 if e == v + 4 else v + 4
-        self.words = (v, bytes(data[v:end]), e, bytes(data[e:e + 4]))
+        self.count_words = (v, bytes(data[v:v + 4]), e, bytes(data[e:e + 4]))
 
     def matches(self, data) -> bool:
-        v, v_word, e, e_word = self.words
+        v, v_word, e, e_word = self.count_words
         return (len(data) == self.size and data.startswith(self.key, 12)
-                and data.startswith(v_word, v) and (e < v + len(v_word)
-                                                    or data.startswith(e_word, e)))
+                and data.startswith(v_word, v) and data.startswith(e_word, e))
 
 
 class JointStateDecoder:

@@ -120,6 +120,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument('--report-dir', default=None,
                    help="score the result against the bag's truth topics as compare_node "
                         'does (summary.json, samples.csv, figures)')
+    p.add_argument('--report-param', dest='report_params', action='append', default=[],
+                   metavar='NAME:=VALUE',
+                   help="a compare_node scoring parameter for --report-dir (stamp_tolerance, "
+                        'max_gap, outlier_threshold, registration.*); repeatable')
     progress = p.add_mutually_exclusive_group()
     progress.add_argument('--progress', dest='progress', action='store_true', default=None,
                           help='draw the progress bar on stderr (default: when it is a terminal)')
@@ -283,7 +287,8 @@ class BatchResult:
     rejected: Counter = field(default_factory=Counter)   # '<input> <reason>' -> count
     failed: Counter = field(default_factory=Counter)     # solve status -> count
     not_copied: tuple = ()                               # recorded topics replaced by outputs
-    seconds: float = 0.0
+    seconds: float = 0.0                                 # wall time of the message loop
+    cpu_seconds: float = 0.0                             # CPU time of this process in it
     report: dict | None = None
 
     def line(self) -> str:
@@ -295,8 +300,8 @@ class BatchResult:
         js_rate = js / self.seconds if self.seconds > 0 else float('nan')
         return (f'{PROG}: {self.messages} messages ({counts(self.inputs)}), {self.poses} poses, '
                 f'{self.covariances} covariances; rejected: {counts(self.rejected)}; failed: '
-                f'{counts(self.failed)}; {self.seconds:.2f} s, {rate:,.0f} messages/s '
-                f'({js_rate:,.0f} joint_states/s) -> {self.out}')
+                f'{counts(self.failed)}; {self.seconds:.2f} s (cpu {self.cpu_seconds:.2f} s), '
+                f'{rate:,.0f} messages/s ({js_rate:,.0f} joint_states/s) -> {self.out}')
 
 
 def _check_input_types(bag, topics: dict[str, str]) -> None:
@@ -430,7 +435,6 @@ def run(args: argparse.Namespace, log: Log | None = None) -> BatchResult:
     processor = make_processor(robot, args, log)
     processor.want_covariance = not args.no_covariance
     result = BatchResult(out=Path(args.out))
-    started = time.perf_counter()
     try:
         with bags.open_bag(args.bag) as bag:
             _check_input_types(bag, topics)
@@ -442,16 +446,18 @@ def run(args: argparse.Namespace, log: Log | None = None) -> BatchResult:
             if args.report_dir is not None:
                 from cdpr_fk.tools.fk_batch_report import ReportSink
                 sink = ReportSink(robot, args)
-            started = time.perf_counter()
+            started, cpu = time.perf_counter(), time.process_time()
             with BagWriter(args.out, overwrite=args.overwrite) as writer:
                 process(bag, writer, processor, topics, progress, result, sink)
             result.seconds = time.perf_counter() - started
+            result.cpu_seconds = time.process_time() - cpu
     except bags.BagError as exc:
         raise BatchError(str(exc)) from None
     except (BagWriteError, McapIOError) as exc:
         raise BatchError(str(exc)) from None
     _collect_counts(processor, result)
     if sink is not None:
+        sink.finish(processor)
         result.report = sink.write_report(args.report_dir)
     return result
 
