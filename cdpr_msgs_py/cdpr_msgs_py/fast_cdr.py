@@ -510,16 +510,21 @@ class OdometryEncoder:
 
 class JointStateEncoder:
     """
-    sensor_msgs/JointState with fixed names, ``position`` and ``effort`` of that length.
+    sensor_msgs/JointState with fixed names and ``fields`` of that length, the others empty.
 
-    ``velocity`` is written empty (what fk_node's cable_tensions carry).
-    ``encode()`` raises ValueError if ``position`` or ``effort`` has another length.
+    ``fields``: the arrays written (default ``('position', 'effort')``: fk_node's
+    cable_tensions; ``('position',)``: an encoder driver's joint_states).
+    ``encode()`` raises ValueError if one of them has another length.
     """
 
     type_name = 'sensor_msgs/msg/JointState'
 
-    def __init__(self, names: Sequence[str], frame_id: str = ''):
+    def __init__(self, names: Sequence[str], frame_id: str = '',
+                 fields: Sequence[str] = ('position', 'effort')):
         names = list(names)
+        unknown = set(fields) - {'position', 'velocity', 'effort'}
+        if unknown:
+            raise ValueError(f'JointState has no array {sorted(unknown)[0]!r}')
         self.msg = JointState(Header(frame_id=frame_id), names)
         m = self._m = len(names)
         t = _Template()
@@ -527,27 +532,25 @@ class JointStateEncoder:
         t.uint32(m)
         for name in names:
             t.string(name)
-        self._position = t.double_sequence(m)
-        t.double_sequence(0)
-        self._effort = t.double_sequence(m)
+        #: (field, offset) of the arrays written, in message order
+        self._arrays = tuple((f, t.double_sequence(m if f in fields else 0))
+                             for f in ('position', 'velocity', 'effort'))
+        self._arrays = tuple(a for a in self._arrays if a[0] in fields)
         self._buf = t.buf
         self._pack = struct.Struct(f'<{m}d')
 
     def encode(self) -> bytes:
         """Return the CDR of ``msg`` as it is now."""
         msg, buf, m = self.msg, self._buf, self._m
-        position, effort = msg.position, msg.effort
-        if len(position) != m or len(effort) != m:
-            raise ValueError(f'JointState: {len(position)} positions and {len(effort)} efforts '
-                             f'for {m} names')
         _pack_stamp(buf, self._stamp, msg.header)
-        if _LITTLE_HOST and getattr(position, 'typecode', '') == 'd' == getattr(
-                effort, 'typecode', ''):     # array.array('d'), as fk_node's processor fills
-            buf[self._position:self._position + 8 * m] = position
-            buf[self._effort:self._effort + 8 * m] = effort
-        else:
-            self._pack.pack_into(buf, self._position, *position)
-            self._pack.pack_into(buf, self._effort, *effort)
+        for field, offset in self._arrays:
+            values = getattr(msg, field)
+            if len(values) != m:
+                raise ValueError(f'JointState: {len(values)} {field} values for {m} names')
+            if _LITTLE_HOST and getattr(values, 'typecode', '') == 'd':
+                buf[offset:offset + 8 * m] = values      # array.array('d'), as fk_node fills
+            else:
+                self._pack.pack_into(buf, offset, *values)
         return bytes(buf)
 
 

@@ -206,3 +206,13 @@ def test_encoders_equal_rosbags_serialization(frame):
     js.msg.effort = array.array('d', range(m + 1))
     with pytest.raises(ValueError):
         js.encode()
+    for fields in (('position',), ('velocity',), ('position', 'velocity', 'effort')):
+        enc = fast_cdr.JointStateEncoder(names, frame, fields)
+        enc.msg.header.stamp = fast_cdr.Time(*stamp)
+        values = {f: [0.5 * k for k in range(m)] if f in fields else [] for f in
+                  ('position', 'velocity', 'effort')}
+        for f in fields:
+            setattr(enc.msg, f, values[f])
+        ref = _rosbags_js(stamp, frame, names, values['position'], values['velocity'],
+                          values['effort'])
+        assert enc.encode() == bytes(STORE.serialize_cdr(ref, JS)), fields

@@ -47,6 +47,7 @@ def test_console_scripts():
         'cdpr_sim = cdpr_fk.nodes.sim_recording:main',
         'cdpr_calibrate = cdpr_fk.tools.calibrate:main',
         'cdpr_fk_warmup = cdpr_fk.warmup:main',
+        'cdpr_fk_batch = cdpr_fk.tools.fk_batch:main',
     ])
     assert ast.literal_eval(kw['packages']) == ['cdpr_fk', 'cdpr_fk.nodes', 'cdpr_fk.tools']
 

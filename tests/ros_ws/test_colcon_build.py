@@ -41,7 +41,7 @@ def test_symlinks_are_relative():
 
 def test_install_layout(install):
     lib = install / 'cdpr_fk' / 'lib' / 'cdpr_fk'
-    for exe in ('fk_node', 'replay_node', 'compare_node', 'cdpr_calibrate'):
+    for exe in ('fk_node', 'replay_node', 'compare_node', 'cdpr_calibrate', 'cdpr_fk_batch'):
         assert (lib / exe).is_file() and os.access(lib / exe, os.X_OK), exe
     share = install / 'cdpr_fk' / 'share'
     assert (share / 'ament_index' / 'resource_index' / 'packages' / 'cdpr_fk').is_file()
