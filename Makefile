@@ -29,7 +29,7 @@ demo: kernels
 	$(PY) -m cdpr_fk.demo
 
 # Every benchmark, results (with the command that made them) into bench/results/;
-# the pulley robot's into bench/results/pulley/. About 25 min on 2 cores.
+# the pulley robot's into bench/results/pulley/. About 27 min on 2 cores.
 PULLEY_ROBOT := cdpr_fk/cdpr_fk/robots/craft_like_4c_pulley.yaml
 bench: kernels
 	$(PY) bench/paper_spiral.py
@@ -41,6 +41,7 @@ bench: kernels
 	$(PY) bench/ignore_pulleys.py
 	$(PY) bench/calibration.py --sizes 600 10000 --repeats 3
 	$(PY) bench/fk_call_cost.py --breakdown | tee bench/results/fk_call_cost.txt
+	$(PY) bench/fk_batch.py
 
 # Regenerate the bundled simulated recordings from their sidecars' commands and note
 # this machine's numerics in recordings/numerics.yaml (same bytes where they match,

@@ -27,7 +27,6 @@ import argparse  # noqa: E402
 import cProfile  # noqa: E402
 import io  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
 import pstats  # noqa: E402
 import re  # noqa: E402
 import shutil  # noqa: E402
@@ -42,6 +41,9 @@ import numpy as np  # noqa: E402
 from cdpr_fk.kinetostatics import KinetostaticModel  # noqa: E402
 from cdpr_fk.robot import load_robot, packaged_robot_path  # noqa: E402
 from cdpr_fk.simulation import densify, simulate_path, spiral_path  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from paper_spiral import machine  # noqa: E402  (CPU model, cores, Python, numpy)
 
 RESULTS = Path(__file__).resolve().parent / 'results'
 RATE_HZ = 1000
@@ -241,18 +243,6 @@ def _load() -> str:
         return ' '.join(Path('/proc/loadavg').read_text().split()[:3])
     except OSError:
         return 'unknown'
-
-
-def machine() -> str:
-    cpu = platform.processor() or ''
-    try:
-        for line in Path('/proc/cpuinfo').read_text().splitlines():
-            if line.startswith('model name'):
-                cpu = line.split(':', 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f'{cpu}; {os.cpu_count()} cores; Python {platform.python_version()}'
 
 
 def markdown(res: dict) -> str:

@@ -263,7 +263,5 @@ class BagWriter:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
+        # complete: moved under its name; an exception on the way: nothing left
+        (self.close if exc_type is None else self.abort)()

@@ -95,69 +95,81 @@ class Quaternion:
         self.x, self.y, self.z, self.w = x, y, z, w
 
 
-class Pose:
+class _Message:
+    """
+    A plain message of the templates: ``__slots__`` fields, values given in field order.
+
+    Fields not given are made by ``_defaults[field]()`` (sub-messages); the
+    per-message types (Time, Header, JointState, vectors) have their own
+    ``__init__``, faster.
+    """
+
+    __slots__ = ()
+    _defaults: dict = {}
+
+    def __init__(self, *values):
+        for name, value in zip(self.__slots__, values):
+            setattr(self, name, value)
+        for name in self.__slots__[len(values):]:
+            setattr(self, name, self._defaults[name]())
+
+
+class Pose(_Message):
     """geometry_msgs/Pose."""
 
     __slots__ = ('position', 'orientation')
-
-    def __init__(self):
-        self.position, self.orientation = Point(), Quaternion()
+    _defaults = {'position': Point, 'orientation': Quaternion}
 
 
-class PoseStamped:
-    """geometry_msgs/PoseStamped."""
+class PoseStamped(_Message):
+    """geometry_msgs/PoseStamped: ``PoseStamped()``; ``PoseStamped(Header(frame_id=...))``."""
 
     __slots__ = ('header', 'pose')
-
-    def __init__(self, frame_id: str = ''):
-        self.header, self.pose = Header(frame_id=frame_id), Pose()
+    _defaults = {'header': Header, 'pose': Pose}
 
 
-class PoseWithCovariance:
-    """geometry_msgs/PoseWithCovariance (``covariance``: (36,) float64)."""
+class PoseWithCovariance(_Message):
+    """geometry_msgs/PoseWithCovariance (``covariance``: (36,) float64): (pose, covariance)."""
 
     __slots__ = ('pose', 'covariance')
 
-    def __init__(self, pose: Pose, covariance: np.ndarray):
-        self.pose, self.covariance = pose, covariance
 
-
-class PoseWithCovarianceStamped:
-    """geometry_msgs/PoseWithCovarianceStamped."""
+class PoseWithCovarianceStamped(_Message):
+    """geometry_msgs/PoseWithCovarianceStamped: (header, pose)."""
 
     __slots__ = ('header', 'pose')
 
-    def __init__(self, header: Header, pose: PoseWithCovariance):
-        self.header, self.pose = header, pose
 
-
-class Twist:
+class Twist(_Message):
     """geometry_msgs/Twist."""
 
     __slots__ = ('linear', 'angular')
-
-    def __init__(self):
-        self.linear, self.angular = Vector3(), Vector3()
+    _defaults = {'linear': Vector3, 'angular': Vector3}
 
 
-class TwistWithCovariance:
-    """geometry_msgs/TwistWithCovariance (``covariance``: (36,) float64)."""
+class TwistWithCovariance(_Message):
+    """geometry_msgs/TwistWithCovariance (``covariance``: (36,) float64): (covariance,)."""
 
-    __slots__ = ('twist', 'covariance')
-
-    def __init__(self, covariance: np.ndarray):
-        self.twist, self.covariance = Twist(), covariance
+    __slots__ = ('covariance', 'twist')
+    _defaults = {'twist': Twist}
 
 
-class Odometry:
-    """nav_msgs/Odometry."""
+class Odometry(_Message):
+    """nav_msgs/Odometry: (header, child_frame_id, pose, twist)."""
 
     __slots__ = ('header', 'child_frame_id', 'pose', 'twist')
 
-    def __init__(self, header: Header, child_frame_id: str, pose: PoseWithCovariance,
-                 twist: TwistWithCovariance):
-        self.header, self.child_frame_id, self.pose, self.twist = (header, child_frame_id, pose,
-                                                                   twist)
+
+class Wrench(_Message):
+    """geometry_msgs/Wrench: (force, torque)."""
+
+    __slots__ = ('force', 'torque')
+
+
+class WrenchStamped(_Message):
+    """geometry_msgs/WrenchStamped: (header, wrench)."""
+
+    __slots__ = ('header', 'wrench')
 
 
 class JointState:
@@ -169,24 +181,6 @@ class JointState:
                  velocity=_EMPTY, effort=_EMPTY):
         self.header = header if header is not None else Header()
         self.name, self.position, self.velocity, self.effort = name, position, velocity, effort
-
-
-class Wrench:
-    """geometry_msgs/Wrench."""
-
-    __slots__ = ('force', 'torque')
-
-    def __init__(self, force: Vector3, torque: Vector3):
-        self.force, self.torque = force, torque
-
-
-class WrenchStamped:
-    """geometry_msgs/WrenchStamped."""
-
-    __slots__ = ('header', 'wrench')
-
-    def __init__(self, header: Header, wrench: Wrench):
-        self.header, self.wrench = header, wrench
 
 
 class Imu:
@@ -332,29 +326,27 @@ def _vector3(values) -> Vector3:
     return Vector3(float(values[0]), float(values[1]), float(values[2]))
 
 
-def decode_wrench_stamped(data: bytes) -> WrenchStamped:
-    """Decode geometry_msgs/WrenchStamped CDR; CdrError if it does not decode."""
+def _header_and_doubles(data, type_name: str, count: int):
+    """Return (Header, ``count`` float64 after it) of a fixed-layout stamped message."""
     try:
-        little = _byte_order(data, 'geometry_msgs/msg/WrenchStamped')
+        little = _byte_order(data, type_name)
         header, offset = _header(data, little)
-        v = _doubles(data, _align(offset, 8), 6, _F8[little])
+        return header, _doubles(data, _align(offset, 8), count, _F8[little])
     except CdrError:
         raise
     except (ValueError, struct.error, UnicodeDecodeError) as exc:
-        raise CdrError(f'geometry_msgs/msg/WrenchStamped does not decode ({exc})') from None
+        raise CdrError(f'{type_name} does not decode ({exc})') from None
+
+
+def decode_wrench_stamped(data: bytes) -> WrenchStamped:
+    """Decode geometry_msgs/WrenchStamped CDR; CdrError if it does not decode."""
+    header, v = _header_and_doubles(data, 'geometry_msgs/msg/WrenchStamped', 6)
     return WrenchStamped(header, Wrench(_vector3(v[0:3]), _vector3(v[3:6])))
 
 
 def decode_imu(data: bytes) -> Imu:
     """Decode sensor_msgs/Imu CDR (covariances: views of ``data``); CdrError if bad."""
-    try:
-        little = _byte_order(data, 'sensor_msgs/msg/Imu')
-        header, offset = _header(data, little)
-        v = _doubles(data, _align(offset, 8), 37, _F8[little])
-    except CdrError:
-        raise
-    except (ValueError, struct.error, UnicodeDecodeError) as exc:
-        raise CdrError(f'sensor_msgs/msg/Imu does not decode ({exc})') from None
+    header, v = _header_and_doubles(data, 'sensor_msgs/msg/Imu', 37)
     msg = Imu()
     msg.header = header
     msg.orientation = Quaternion(*(float(x) for x in v[0:4]))
@@ -426,7 +418,7 @@ class PoseStampedEncoder:
     type_name = 'geometry_msgs/msg/PoseStamped'
 
     def __init__(self, frame_id: str):
-        self.msg = PoseStamped(frame_id)
+        self.msg = PoseStamped(Header(frame_id=frame_id))
         t = _Template()
         self._stamp = t.header(frame_id)
         self._pose = t.doubles(7)

@@ -93,7 +93,7 @@ def parse_ros_args(ros: list[str]) -> tuple[list[str], list[str]]:
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with its usage errors as one line (BatchError, exit 2)."""
+    """Parse like argparse, with a usage error as one line (BatchError, exit 2)."""
 
     def error(self, message):
         raise BatchError(f'{message} (see {PROG} --help)')
@@ -122,7 +122,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                         'does (summary.json, samples.csv, figures)')
     p.add_argument('--report-param', dest='report_params', action='append', default=[],
                    metavar='NAME:=VALUE',
-                   help="a compare_node scoring parameter for --report-dir (stamp_tolerance, "
+                   help='a compare_node scoring parameter for --report-dir (stamp_tolerance, '
                         'max_gap, outlier_threshold, registration.*); repeatable')
     progress = p.add_mutually_exclusive_group()
     progress.add_argument('--progress', dest='progress', action='store_true', default=None,
@@ -344,10 +344,11 @@ def _connections(writer, bag, processor, want_covariance: bool):
 def process(bag, writer, processor, topics: dict[str, str], progress: Progress,
             result: BatchResult, sink=None) -> None:
     """
-    The message loop: copy every message, feed fk_node's inputs, write the outputs.
+    Run the message loop: copy every message, feed fk_node's inputs, write the outputs.
 
-    ``sink(kind, log_time, ...)`` (the report's collector) also receives
-    every output and truth message when given.
+    ``sink`` (a :class:`~cdpr_fk.tools.fk_batch_report.ReportSink`), when
+    given, also receives every published output (``sink.fk``) and every
+    other recorded message (``sink.recorded``).
     """
     from cdpr_msgs_py import fast_cdr
     copies, conns, result.not_copied = _connections(writer, bag, processor,
