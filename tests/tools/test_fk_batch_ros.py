@@ -131,3 +131,5 @@ def test_batch_equals_fk_node_and_compare_node(tmp_path):
         assert node_summary.get(key) == batch_summary.get(key), key
     names = {p.name for p in (tmp_path / 'node_report').iterdir()}
     assert names == {p.name for p in (tmp_path / 'batch_report').iterdir()}
+    assert ((tmp_path / 'node_report' / 'samples.csv').read_text()
+            == (tmp_path / 'batch_report' / 'samples.csv').read_text())
