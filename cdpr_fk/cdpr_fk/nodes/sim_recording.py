@@ -38,6 +38,7 @@ from pathlib import Path
 import shlex
 import sys
 
+from cdpr_fk.nodes import sim_dynamic
 import numpy as np
 import yaml
 
@@ -391,6 +392,7 @@ def parse_args(argv=None):
     ap.add_argument('--poses', type=int, default=40,
                     help='calibration-poses: number of random static poses (default 40)')
     ap.add_argument('--out', required=True, help='output .mcap path')
+    sim_dynamic.add_arguments(ap)
     return ap.parse_args(argv)
 
 
@@ -452,6 +454,8 @@ def main(argv=None) -> int:
                   file=sys.stderr)
             return 1
     command = 'cdpr_sim ' + ' '.join(shlex.quote(a) for a in argv_list)
+    if args.dynamics:
+        return sim_dynamic.run(args, robot, noise, command)
     try:
         side = generate(robot, path=args.path, protocol=args.protocol, rate=args.rate,
                         seed=args.seed, noise=noise, out=args.out, n=args.n, speed=args.speed,
