@@ -21,6 +21,7 @@ $(STAMP): $(PY) requirements.txt cdpr_fk/setup.py cdpr_msgs_py/setup.py
 # otherwise) before any node starts, so no test waits for a compiler.
 kernels: venv
 	@$(PY) -c "from cdpr_fk.solvers import warm_up; print(f'numba kernels ready in {warm_up():.1f} s')"
+	@$(PY) -c "import time; t = time.perf_counter(); from cdpr_fk.dynamic_simulation import warm_up; warm_up(); print(f'rigid-body and simulator kernels ready in {time.perf_counter() - t:.1f} s')"
 
 test: kernels
 	$(PY) -m pytest
@@ -41,11 +42,12 @@ bench: kernels
 	$(PY) bench/ignore_pulleys.py
 	$(PY) bench/calibration.py --sizes 600 10000 --repeats 3
 	$(PY) bench/fk_call_cost.py --breakdown | tee bench/results/fk_call_cost.txt
+	$(PY) bench/static_fk_on_moving.py
 
 # Regenerate the bundled simulated recordings from their sidecars' commands
 # (deterministic: the same code gives the same bytes).
 recordings: kernels
-	$(PY) -m cdpr_fk.nodes.sim_recording --regenerate $(filter-out %_true_robot.yaml,$(sort $(wildcard recordings/*.yaml)))
+	$(PY) -m cdpr_fk.nodes.sim_recording --regenerate $(filter-out %_true_robot.yaml %_mismatched_robot.yaml,$(sort $(wildcard recordings/*.yaml)))
 
 # Calibrate the CRAFT-like robot on the simulated calibration recording (model error from a
 # perturbed "true" robot) and report FK before/after on the held-out validation recording.

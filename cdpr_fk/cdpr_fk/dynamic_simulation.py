@@ -391,6 +391,17 @@ def static_commands(model: RigidBodyModel, waypoints, resolution: float = COMMAN
     return lengths, path
 
 
+def rounding_margin(values, resolution: float = COMMAND_RESOLUTION) -> float:
+    """
+    Return how close (m) any of ``values`` came to a rounding boundary of ``resolution``.
+
+    A last-bit difference (~1e-15 m) of the unrounded static inverse on
+    another CPU changes a rounded command only where this is below it.
+    """
+    scaled = np.asarray(values, dtype=float) / resolution
+    return float(np.min(0.5 - np.abs(scaled - np.round(scaled))) * resolution)
+
+
 def rest_state(model: RigidBodyModel, lengths, guess=None,
                resolution: float = INITIAL_POSE_RESOLUTION) -> np.ndarray:
     """
@@ -462,3 +473,15 @@ def load_length_history(path, cable_names) -> tuple[np.ndarray, np.ndarray]:
         raise LengthHistoryError(f'{path}: cable {cable_names[k]}: lengths must be finite '
                                  'and > 0 m')
     return times, lengths
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the rigid-body, IMU and simulator kernels."""
+    from .dynamics import warm_up as warm_up_model
+    from .robot import load_robot, packaged_robot_path
+    warm_up_model()
+    model = RigidBodyModel(load_robot(packaged_robot_path('craft_like_4c_dynamic')))
+    pose = np.concatenate([model.params[:-1, :2].mean(axis=0), [1.0, 0.0, 0.0, 0.0]])
+    lengths = model.kinetostatics.elongated_lengths(pose) * 0.999
+    simulate(model, LengthInput.from_samples([0.0, 0.01, 0.02], np.tile(lengths, (3, 1))),
+             np.concatenate([pose, np.zeros(6)]), 0.002)

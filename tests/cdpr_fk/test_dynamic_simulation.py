@@ -158,6 +158,10 @@ def test_last_bits_of_the_static_inverse_do_not_reach_the_commands():
     raw, _ = ds.static_commands(model, np.nextafter(waypoints, np.inf), resolution=0.0)
     assert not np.array_equal(raw, ds.static_commands(model, waypoints, resolution=0.0)[0])
     np.testing.assert_array_equal(a, b)
+    margin = ds.rounding_margin(raw)
+    assert 0.0 < margin < 0.5e-6
+    assert ds.rounding_margin([1e-6 * (k + 0.5) + 1e-12 for k in range(3)]) == pytest.approx(
+        1e-12, abs=1e-15)
 
 
 def test_a_last_bit_change_of_the_state_is_not_amplified():

@@ -171,11 +171,11 @@ def _parse_mismatch(items) -> dict:
 
 
 def _truth(robot, scenario: Scenario, rate: float):
-    """Simulate; return (model, trajectory, static poses or None, linear modes (Hz))."""
+    """Simulate; return (model, trajectory, static poses or None, modes (Hz), rounding margin)."""
     from cdpr_fk import dynamic_simulation as ds
     from cdpr_fk.dynamics import RigidBodyModel
     model = RigidBodyModel(robot)
-    static = None
+    static = margin = None
     if scenario.lengths_file is not None:
         times, lengths = ds.load_length_history(scenario.lengths_file, robot.cable_names)
         t0 = float(times[0])
@@ -189,6 +189,7 @@ def _truth(robot, scenario: Scenario, rate: float):
         waypoints = ds.path_waypoints(times, start, scenario.moves, scenario.circles)
         lengths, path = ds.static_commands(model, waypoints)
         static = path.poses
+        margin = ds.rounding_margin(path.undeformed_lengths)
         x0 = ds.rest_state(model, lengths[0], path.poses[0])
     modes = _linear_modes(model, x0, lengths[0])
     x0 = x0 + np.concatenate([scenario.initial_offset, scenario.initial_twist])
@@ -197,7 +198,7 @@ def _truth(robot, scenario: Scenario, rate: float):
     if traj.degenerate_cable >= 0:
         raise ValueError(f'cable {robot.cable_names[traj.degenerate_cable]}: the pulley '
                          'geometry went degenerate during the motion')
-    return model, traj, static, modes
+    return model, traj, static, modes, margin
 
 
 def _linear_modes(model, state, lengths) -> list:
@@ -247,7 +248,7 @@ def generate(robot_path: str, scenario: Scenario, out, rate: float = DEFAULT_RAT
     imu_noise = imu_noise or ImuNoise()
     robot = load_robot(robot_path)
     out = Path(out)
-    model, traj, static, modes = _truth(robot, scenario, rate)
+    model, traj, static, modes, margin = _truth(robot, scenario, rate)
     measured = _sensors(robot, traj, noise, imu_noise, np.random.default_rng(seed))
     count, topics_written = _write(out, robot, traj, measured, model, noise, imu_noise,
                                    wrench_topic, start_time)
@@ -266,7 +267,7 @@ def generate(robot_path: str, scenario: Scenario, out, rate: float = DEFAULT_RAT
         'gravity_wrench_topic': bool(wrench_topic),
         'generator': {'command': command or '', 'module': 'cdpr_fk.nodes.sim_dynamic'},
         'path': 'dynamic',
-        'dynamics': scenario.as_dict(),
+        'dynamics': {**scenario.as_dict(), 'command_rounding_margin_m': margin},
         'linear_modes_at_start_hz': modes,
         'rate_hz': float(rate),
         'seed': int(seed),
