@@ -7,6 +7,7 @@ path through the code than the simulator's sampling), the noise against its
 stated standard deviation, the sidecar against what is in the file; bad
 options give one error line and no file.
 """
+from pathlib import Path
 import shlex
 
 import numpy as np
@@ -150,3 +151,23 @@ def test_regenerating_from_the_sidecar_gives_the_same_values(tmp_path, exact):
                                                                 command=shlex.join(argv)))))
     assert sim_recording.main(['--regenerate', str(sidecar)]) == 0
     assert (tmp_path / out.name).read_bytes() == out.read_bytes()
+
+
+RECORDINGS = sorted((Path(__file__).resolve().parents[2] / 'recordings').glob('*_moving*.mcap'))
+
+
+@pytest.mark.parametrize('path', RECORDINGS, ids=[p.stem for p in RECORDINGS])
+def test_bundled_moving_recordings(path):
+    side = yaml.safe_load(path.with_suffix('.yaml').read_text())
+    assert side['simulated'] is True and side['generator']['command'].startswith(
+        'cdpr_sim --dynamics')
+    # an unrounded command 1e-10 m from a rounding boundary: a last-bit change (~1e-15 m) of
+    # the static inverse on another CPU does not change the recording
+    assert side['dynamics']['command_rounding_margin_m'] > 1e-11
+    assert {'/cdpr/imu', '/laser_tracker/twist'} <= set(side['topics'])
+    assert 3.0 <= side['duration_s'] <= 6.0 and path.stat().st_size < 2_000_000
+    if side['estimator_robot_file']:
+        wrong = load_robot(path.parent / side['estimator_robot_file'])
+        assert not np.allclose(wrong.inertia, load_robot(ROBOT).inertia)
+    else:
+        assert side['slack']['episodes'], 'the exact-model recording slackens a cable'
