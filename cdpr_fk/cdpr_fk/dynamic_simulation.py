@@ -156,14 +156,8 @@ def _rk4_run(state, t0, h, n_out, stride, breaks, coeffs, params, body, damping,
     geometry went degenerate (first seen), 0 if none.
     """
     m = damping.shape[0]
-    x = work[0:12]
-    k1 = work[12:24]
-    k2 = work[24:36]
-    k3 = work[36:48]
-    k4 = work[48:60]
-    y = work[60:72]
-    la = work[72:72 + m]
-    ten = work[72 + m:72 + 2 * m]
+    x, k1, k2, k3 = work[0:12], work[12:24], work[24:36], work[36:48]
+    k4, y, la, ten = work[48:60], work[60:72], work[72:72 + m], work[72 + m:72 + 2 * m]
     kw = work[72 + 2 * m:]
     dummy = np.empty((1, 1))
     x[:] = state

@@ -75,6 +75,12 @@ def _rotate_tensor(R, B, tmp, out):
 
 
 @njit(cache=True)
+def _block(work, k):
+    """Return the k-th 3x3 block of a work array (a view)."""
+    return work[9 * k:9 * k + 9].reshape((3, 3))
+
+
+@njit(cache=True)
 def _apply_inverse_mass(mass, c, Ic_inv, F, tau, a, alpha, tmp):
     """
     Write [a; alpha] = M^-1 [F; tau], by the Newton-Euler equations about the centre of mass.
@@ -116,12 +122,8 @@ def mass_matrix_into(pose, body, work, M):
     R^T: symmetric positive definite, kinetic energy = twist^T M twist / 2.
     ``work`` (>= 48,).
     """
-    R = work[0:9].reshape((3, 3))
-    Ic = work[9:18].reshape((3, 3))
-    Ic_inv = work[18:27].reshape((3, 3))
-    tmp = work[27:36].reshape((3, 3))
-    S = work[36:45].reshape((3, 3))
-    c = work[45:48]
+    R, Ic, Ic_inv = _block(work, 0), _block(work, 1), _block(work, 2)
+    tmp, S, c = _block(work, 3), _block(work, 4), work[45:48]
     platform_inertia_into(pose, body, R, c, Ic, Ic_inv, tmp)
     _skew(c, S)
     _mm(S, S, tmp)
@@ -132,12 +134,6 @@ def mass_matrix_into(pose, body, work, M):
             M[i, 3 + j] = -mass * S[i, j]
             M[3 + i, j] = mass * S[i, j]
             M[3 + i, 3 + j] = Ic[i, j] - mass * tmp[i, j]
-
-
-@njit(cache=True)
-def _block(work, k):
-    """Return the k-th 3x3 block of a work array (a view)."""
-    return work[9 * k:9 * k + 9].reshape((3, 3))
 
 
 @njit(cache=True)
