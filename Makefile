@@ -21,7 +21,6 @@ $(STAMP): $(PY) requirements.txt cdpr_fk/setup.py cdpr_msgs_py/setup.py
 # otherwise) before any node starts, so no test waits for a compiler.
 kernels: venv
 	@$(PY) -c "from cdpr_fk.solvers import warm_up; print(f'numba kernels ready in {warm_up():.1f} s')"
-	@$(PY) -c "import time; t = time.perf_counter(); from cdpr_fk.dynamic_simulation import warm_up; warm_up(); print(f'rigid-body and simulator kernels ready in {time.perf_counter() - t:.1f} s')"
 
 test: kernels
 	$(PY) -m pytest

@@ -468,14 +468,3 @@ def load_length_history(path, cable_names) -> tuple[np.ndarray, np.ndarray]:
                                  'and > 0 m')
     return times, lengths
 
-
-def warm_up() -> None:
-    """Compile (or load from numba's cache) the rigid-body, IMU and simulator kernels."""
-    from .dynamics import warm_up as warm_up_model
-    from .robot import load_robot, packaged_robot_path
-    warm_up_model()
-    model = RigidBodyModel(load_robot(packaged_robot_path('craft_like_4c_dynamic')))
-    pose = np.concatenate([model.params[:-1, :2].mean(axis=0), [1.0, 0.0, 0.0, 0.0]])
-    lengths = model.kinetostatics.elongated_lengths(pose) * 0.999
-    simulate(model, LengthInput.from_samples([0.0, 0.01, 0.02], np.tile(lengths, (3, 1))),
-             np.concatenate([pose, np.zeros(6)]), 0.002)

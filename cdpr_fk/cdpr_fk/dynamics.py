@@ -271,7 +271,13 @@ def _vector(value, size: int) -> np.ndarray:
 
 
 def warm_up(robot: Robot | None = None) -> None:
-    """Compile (or load from numba's cache) the rigid-body and IMU kernels."""
+    """
+    Compile (or load from numba's cache) the rigid-body, IMU and simulator kernels.
+
+    :func:`cdpr_fk.solvers.warm_up` (``make kernels``, ``cdpr_fk_warmup``)
+    calls it, so that every cached kernel module is fresh after an install.
+    """
+    from .dynamic_simulation import LengthInput, simulate
     from .robot import load_robot, packaged_robot_path
     from .sensors import imu_reading
     if robot is None:
@@ -287,3 +293,5 @@ def warm_up(robot: Robot | None = None) -> None:
     if robot.imu is not None:
         for jacobian in (True, False):
             imu_reading(pose, state[6:], np.zeros(6), robot.imu, robot.gravity, jacobian)
+    simulate(model, LengthInput.from_samples([0.0, 0.01, 0.02], np.tile(lengths, (3, 1))),
+             np.concatenate([pose, np.zeros(6)]), 0.002)
