@@ -467,4 +467,3 @@ def load_length_history(path, cable_names) -> tuple[np.ndarray, np.ndarray]:
         raise LengthHistoryError(f'{path}: cable {cable_names[k]}: lengths must be finite '
                                  'and > 0 m')
     return times, lengths
-
