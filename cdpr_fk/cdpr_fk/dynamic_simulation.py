@@ -160,6 +160,7 @@ def _rk4_run(state, t0, h, n_out, stride, breaks, coeffs, params, body, damping,
     k4, y, la, ten = work[48:60], work[60:72], work[72:72 + m], work[72 + m:72 + 2 * m]
     kw = work[72 + 2 * m:]
     dummy = np.empty((1, 1))
+    no = m < 0      # a run-time False: a literal would compile the kernels once more
     x[:] = state
     out[0] = x
     hint = 0
@@ -169,19 +170,19 @@ def _rk4_run(state, t0, h, n_out, stride, breaks, coeffs, params, body, damping,
             step = (j - 1) * stride + s
             t = t0 + step * h
             hint = _spline_into(breaks, coeffs, t, hint, la)
-            status = state_derivative_into(x, la, params, body, damping, False, k1, ten, kw,
+            status = state_derivative_into(x, la, params, body, damping, no, k1, ten, kw,
                                            dummy, dummy)
             for i in range(12):
                 y[i] = x[i] + 0.5 * h * k1[i]
             hint = _spline_into(breaks, coeffs, t + 0.5 * h, hint, la)
-            state_derivative_into(y, la, params, body, damping, False, k2, ten, kw, dummy, dummy)
+            state_derivative_into(y, la, params, body, damping, no, k2, ten, kw, dummy, dummy)
             for i in range(12):
                 y[i] = x[i] + 0.5 * h * k2[i]
-            state_derivative_into(y, la, params, body, damping, False, k3, ten, kw, dummy, dummy)
+            state_derivative_into(y, la, params, body, damping, no, k3, ten, kw, dummy, dummy)
             for i in range(12):
                 y[i] = x[i] + h * k3[i]
             hint = _spline_into(breaks, coeffs, t + h, hint, la)
-            state_derivative_into(y, la, params, body, damping, False, k4, ten, kw, dummy, dummy)
+            state_derivative_into(y, la, params, body, damping, no, k4, ten, kw, dummy, dummy)
             for i in range(12):
                 x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
             if status != 0 and bad == 0:
@@ -195,16 +196,18 @@ def _sample_outputs(times, states, breaks, coeffs, params, body, damping, mount,
                     lengths, accelerations, tensions, imu, work):
     """Per output sample: l_a, accelerations, tensions and (if ``mount`` has 12 values) the IMU."""
     dummy = np.empty((1, 1))
+    strided = np.empty((1, 2))[:, :1]       # the d_acc layout rigid_body_into is compiled for
+    no = times.shape[0] < 0     # a run-time False (see _rk4_run)
     rb_work = work[0:RIGID_BODY_WORK]
     imu_work = work[RIGID_BODY_WORK:RIGID_BODY_WORK + IMU_WORK]
     hint = 0
     for k in range(times.shape[0]):
         hint = _spline_into(breaks, coeffs, times[k], hint, lengths[k])
         rigid_body_into(states[k, 0:6], states[k, 6:12], lengths[k], params, body, damping,
-                        False, accelerations[k], tensions[k], rb_work, dummy, dummy)
+                        no, accelerations[k], tensions[k], rb_work, strided, dummy)
         if mount.shape[0] == 12:
             imu_reading_into(states[k, 0:6], states[k, 6:12], accelerations[k], mount, gravity,
-                             False, imu[k], dummy, imu_work)
+                             no, imu[k], dummy, imu_work)
 
 
 @dataclass

@@ -162,14 +162,18 @@ class RigidBodyModel:
         self._acc = np.empty(6)
         self._xdot = np.empty(STATE_SIZE)
         self._tensions = np.empty(m)
-        self._d_acc = np.empty((6, STATE_SIZE + m))
+        # d_acc as a strided view: rigid_body_into then always sees the layout it gets from
+        # state_derivative_into (a row block of A), and numba compiles it once, not twice
+        self._d_acc = np.empty((6, STATE_SIZE + m + 1))[:, :STATE_SIZE + m]
         self._d_ten = np.empty((m, STATE_SIZE + m))
         self._jac = np.empty((STATE_SIZE, STATE_SIZE + m))
         self._dummy = np.empty((1, 1))
+        self._dummy_strided = np.empty((1, 2))[:, :1]
 
     def accelerations(self, pose, twist, lengths, derivatives: bool = False) -> RigidBodyResult:
         """Accelerations and tensions at a state for undeformed lengths l_a (m,)."""
-        d_acc, d_ten = (self._d_acc, self._d_ten) if derivatives else (self._dummy, self._dummy)
+        d_acc, d_ten = ((self._d_acc, self._d_ten) if derivatives
+                        else (self._dummy_strided, self._dummy))
         status = rigid_body_into(_vector(pose, 6), _vector(twist, 6),
                                  _vector(lengths, self.num_cables), self.params, self.body,
                                  self.damping, derivatives, self._acc, self._tensions,

@@ -134,6 +134,7 @@ def run(args, robot_path: str, noise, command: str) -> int:
     from cdpr_fk.dynamic_simulation import Circle, Move
     try:
         mismatch = _parse_mismatch(args.mismatch)
+        _refuse_static_options(args)
         if args.lengths and (args.move or args.circle):
             raise ValueError('--lengths drives the platform by itself: no --move or --circle')
         scenario = Scenario(duration=args.duration, start=tuple(args.start),
@@ -154,6 +155,18 @@ def run(args, robot_path: str, noise, command: str) -> int:
           f"{side['duration_s']:.1f} s, {side['slack']['samples']} samples with a slack cable "
           f"(simulated; sidecar {Path(args.out).with_suffix('.yaml')})")
     return 0
+
+
+def _refuse_static_options(args) -> None:
+    """Raise ValueError for options of the static recordings that --dynamics would ignore."""
+    from cdpr_fk.nodes import sim_sensors
+    given = [name for name, value in (('--true-robot', args.true_robot),
+                                      ('--perturb-seed', args.perturb_seed),
+                                      ('--tolerance', args.tolerance)) if value]
+    if sim_sensors.requested(args):
+        given.append('the static sensor options (--imu, --pose-box, load-cell perturbations)')
+    if given:
+        raise ValueError(f'--dynamics does not take {", ".join(given)} (model error: --mismatch)')
 
 
 def _parse_mismatch(items) -> dict:
