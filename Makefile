@@ -42,12 +42,13 @@ bench: kernels
 	$(PY) bench/calibration.py --sizes 600 10000 --repeats 3
 	$(PY) bench/fk_call_cost.py --breakdown | tee bench/results/fk_call_cost.txt
 	$(PY) bench/fk_batch.py
+	$(PY) bench/static_fk_on_moving.py
 
 # Regenerate the bundled simulated recordings from their sidecars' commands and note
 # this machine's numerics in recordings/numerics.yaml (same bytes where they match,
 # same decoded values within 1e-12 anywhere: docs/recordings.md).
 recordings: kernels
-	$(PY) -m cdpr_fk.nodes.sim_recording --regenerate $(filter-out %_true_robot.yaml recordings/numerics.yaml,$(sort $(wildcard recordings/*.yaml)))
+	$(PY) -m cdpr_fk.nodes.sim_recording --regenerate $(filter-out %_true_robot.yaml %_mismatched_robot.yaml recordings/numerics.yaml,$(sort $(wildcard recordings/*.yaml)))
 	$(PY) tools/check_recordings.py --write-numerics
 
 # Regenerate every recording into a scratch directory and check that promise (~20 s).

@@ -35,6 +35,8 @@ RECORDINGS = REPO_ROOT / 'recordings'
 NUMERICS_FILE = 'numerics.yaml'
 TOLERANCE = 1e-12
 _COMPANION = '_true_robot.yaml'
+#: Robot files that sit beside a recording but are not sidecars (no generator command).
+_NOT_SIDECARS = (_COMPANION, '_mismatched_robot.yaml')
 _CORENAME_SYMBOLS = ('openblas_get_corename', 'scipy_openblas_get_corename64_',
                      'scipy_openblas_get_corename', 'openblas_get_corename64_')
 
@@ -103,9 +105,9 @@ def write_numerics(recordings: Path = RECORDINGS) -> Path:
 
 
 def sidecars(recordings: Path = RECORDINGS) -> list[Path]:
-    """Every sidecar with a generator command (not the true-robot files, not numerics.yaml)."""
+    """Every sidecar with a generator command (not the robot files beside them, not numerics)."""
     return [p for p in sorted(recordings.glob('*.yaml'))
-            if not p.name.endswith(_COMPANION) and p.name != NUMERICS_FILE]
+            if not p.name.endswith(_NOT_SIDECARS) and p.name != NUMERICS_FILE]
 
 
 def regenerate_into(sidecar: Path, out_dir: Path) -> tuple[Path, dict, dict]:

@@ -42,7 +42,7 @@ import sys
 import numpy as np
 import yaml
 
-from . import sim_lab, sim_sensors
+from . import sim_dynamic, sim_lab, sim_sensors
 
 PATHS = ('spiral', 'spiral-dense', 'static-poses', 'calibration-poses')
 PROTOCOLS = ('gravity', 'fixed_tension')
@@ -394,6 +394,7 @@ def parse_args(argv=None):
     ap.add_argument('--poses', type=int, default=40,
                     help='calibration-poses: number of random static poses (default 40)')
     ap.add_argument('--out', required=True, help='output .mcap path')
+    sim_dynamic.add_arguments(ap)
     sim_sensors.add_arguments(ap)
     sim_lab.add_arguments(ap)
     return ap.parse_args(argv)
@@ -457,6 +458,8 @@ def main(argv=None) -> int:
                   file=sys.stderr)
             return 1
     command = 'cdpr_sim ' + ' '.join(shlex.quote(a) for a in argv_list)
+    if args.dynamics:
+        return sim_dynamic.run(args, robot, noise, command)
     if sim_sensors.requested(args):
         return sim_sensors.main(args, robot, noise, tolerances, command)
     if args.lab:
