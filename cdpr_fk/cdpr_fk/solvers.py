@@ -138,5 +138,7 @@ def warm_up(model: KinetostaticModel | None = None) -> float:
     sensors.up_in_imu(pose[3:6], np.eye(3))
     sensors.up_in_imu_jacobian(pose[3:6], np.eye(3))
     sensors.tilt_angles(np.array([0.0, 0.0, 9.81]))
+    from .fusion import warm_up as fusion_warm_up     # fk_node's fused static solve
+    fusion_warm_up(model)
     dynamics.warm_up()
     return time.perf_counter() - started
