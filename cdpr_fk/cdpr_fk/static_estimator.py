@@ -155,11 +155,16 @@ class StaticEstimator:
         self.covariance_failed = 0
         self._uncertainty_key = None
         self.cold_start_after_failures = 1
+        from .fusion import StaticFusion           # load cells / IMU in the solve (issue 16)
+        self.sensor_fusion = StaticFusion(self)
         self.configure(config)
 
     # ------------------------------------------------------------- Estimator interface
     def add_lengths(self, stamp_ns: int, lengths, wrench, imu=None, tensions=None) -> str:
         """Solve one sample; ``'ok'`` (outputs filled) or the status that published nothing."""
+        if (imu is not None or tensions is not None) and self.sensor_fusion.usable(imu, tensions):
+            return self.sensor_fusion.add_lengths(stamp_ns, lengths, wrench, imu, tensions)
+        self.sensor_fusion.owns_last = False
         result = self._solve(lengths, wrench)
         if result is None:
             self.pose_covariance = None
@@ -208,6 +213,7 @@ class StaticEstimator:
         if key != self._uncertainty_key:
             self._configure_uncertainty_from(config)
             self._uncertainty_key = key
+        self.sensor_fusion.configure(config)
 
     def warm_up(self) -> float:
         """Compile or load every kernel of the solve path (cdpr_fk.solvers.warm_up)."""
@@ -266,11 +272,15 @@ class StaticEstimator:
     @property
     def last_result(self):
         """Return the last solve's FKResult (any outcome), None before the first sample."""
+        if self.sensor_fusion.owns_last:
+            return self.sensor_fusion.last_result
         return self._fast_accepted() if self._last_is_fast else self._last_result
 
     @property
     def last_accepted(self):
         """(FKResult, undeformed lengths, wrench or None) of the last published solve."""
+        if self.sensor_fusion.owns_last and self.sensor_fusion.last_accepted is not None:
+            return self.sensor_fusion.last_accepted
         if self._last_accepted is None and self._fast_inputs is not None:
             lengths, wrench, _ = self._fast_inputs
             return self._fast_accepted(), lengths, wrench
@@ -494,6 +504,7 @@ class StaticEstimator:
         ]
         values += [(f'failed {status}', str(n)) for status, n in sorted(self.failed.items())]
         values += self.uncertainty_diagnostics()
+        values += self.sensor_fusion.diagnostics()
         return values
 
     def uncertainty_diagnostics(self) -> list[tuple[str, str]]:
