@@ -26,9 +26,19 @@ reports per recording:
 * errors against ``/laser_tracker/pose`` (simulation truth: these robots have
   no tracker; it is in the recordings only to score).
 
+``--fusion`` is the "after" (issue 16, docs/fusion.md): the recorded load
+cells (``/load_cells/tensions``, fk_node's ``measured_tensions``) and
+inclinometer (``/cdpr/imu``) go to the processor too, each sample's sensor
+messages before the encoder message of the same stamp (a synchronized
+system); stability is then judged at the undeformed lengths of the
+published state (``last_accepted``: the measured ones without fusion, the
+fused state's xi(s, t) with it; the count at the measured lengths is also
+given). Writes ``uacdpr_after.{json,md}``.
+
 Usage (from the repository root)::
 
     .venv/bin/python bench/uacdpr_before.py                       # writes bench/results/
+    .venv/bin/python bench/uacdpr_before.py --fusion              # the "after"
     .venv/bin/python bench/uacdpr_before.py --robot R.yaml --bags A.mcap B.mcap --out DIR
 """
 from __future__ import annotations
@@ -78,7 +88,7 @@ def true_tensions(model, pose) -> np.ndarray:
     return np.linalg.lstsq(model.wrench_matrix(pose), w, rcond=None)[0]
 
 
-def run_recording(robot, bag_path: Path, cold_scan: bool = True) -> dict:
+def run_recording(robot, bag_path: Path, cold_scan: bool = True, fusion: bool = False) -> dict:
     """Replay one recording through fk_node's processor; return the figures (a dict)."""
     from cdpr_fk.kinetostatics import KinetostaticModel
     from cdpr_fk.nodes.fk_processor import FkProcessor
@@ -100,8 +110,12 @@ def run_recording(robot, bag_path: Path, cold_scan: bool = True) -> dict:
                 by_name = conv.joint_state_efforts_by_name(msg)
                 cells[conv.stamp_to_ns(msg.header.stamp)] = np.array(
                     [by_name[c] for c in robot.cable_names])
-            elif item.topic in (topics.RECORDED_JOINT_STATES, topics.RECORDED_GRAVITY_WRENCH):
+            if item.topic in (topics.RECORDED_JOINT_STATES, topics.RECORDED_GRAVITY_WRENCH) \
+                    or fusion and item.topic in (topics.RECORDED_IMU, topics.LOAD_CELLS_TENSIONS):
                 encoders.append((item.topic, msg))
+    if fusion:      # sensors first within a stamp (stable sort: log order otherwise)
+        encoders.sort(key=lambda e: (conv.stamp_to_ns(e[1].header.stamp),
+                                     e[0] == topics.RECORDED_JOINT_STATES))
     counts = Counter()
     tension_err, true_err, implied, pos_err, tilt_err, yaw_err = [], [], [], [], [], []
     branch_runs, on_bad_branch = 0, False
@@ -110,20 +124,28 @@ def run_recording(robot, bag_path: Path, cold_scan: bool = True) -> dict:
         if topic == topics.RECORDED_GRAVITY_WRENCH:
             processor.handle_wrench(msg)
             continue
+        if topic == topics.RECORDED_IMU:
+            processor.handle_imu(msg)
+            continue
+        if topic == topics.LOAD_CELLS_TENSIONS:
+            processor.handle_tensions(msg)
+            continue
         counts['messages'] += 1
-        failed_before = Counter(processor.failed)
+        failed_before = Counter(processor.estimator.failed)
         out = processor.handle_joint_state(msg)
         lengths = robot.undeformed_lengths_from_positions(np.asarray(msg.position))
         if cold_scan and not cold_start(model, lengths).acceptable:
             counts['cold_start_no_taut_equilibrium'] += 1
         if out is None:
             counts['no_pose'] += 1
-            for status, n in (processor.failed - failed_before).items():
+            for status, n in (processor.estimator.failed - failed_before).items():
                 counts[f'no_pose_{status}'] += n
             continue
-        result = processor.last_accepted[0]
+        result, state_lengths, _ = processor.estimator.last_accepted
         pose = np.asarray(result.pose, dtype=float)
-        stable = model.stability_eigenvalue(pose, lengths) > 0.0
+        stable = model.stability_eigenvalue(pose, state_lengths) > 0.0
+        counts['accepted_unstable_at_measured_lengths'] += \
+            not model.stability_eigenvalue(pose, lengths) > 0.0
         upright = math.cos(pose[3]) * math.cos(pose[4]) > 0.0
         beyond_90 = abs(pose[3]) > math.pi / 2 or abs(pose[4]) > math.pi / 2
         counts['accepted'] += 1
@@ -151,6 +173,7 @@ def run_recording(robot, bag_path: Path, cold_scan: bool = True) -> dict:
     n = counts['messages']
     frac = {k: counts[k] / n for k in ('plausible', 'no_pose', 'cold_start_no_taut_equilibrium',
                                        'accepted_unstable', 'accepted_upside_down',
+                                       'accepted_unstable_at_measured_lengths',
                                        'accepted_roll_or_pitch_beyond_90deg')}
     return {
         'recording': str(bag_path.relative_to(REPO) if bag_path.is_relative_to(REPO)
@@ -169,6 +192,8 @@ def run_recording(robot, bag_path: Path, cold_scan: bool = True) -> dict:
                                'tilt_error_deg': _stats(tilt_err),
                                'yaw_error_deg': _stats(yaw_err)},
         'wall_time_s': time.perf_counter() - started,
+        'fused_samples': processor.estimator.sensor_fusion.samples,
+        'diagnostics_at_end': dict(processor.diagnostic_values()),
     }
 
 
@@ -176,9 +201,10 @@ def _fmt(value, digits: int = 1) -> str:
     return '-' if value is None else f'{value:.{digits}f}'
 
 
-def markdown(results: list[dict], command: str) -> str:
+def markdown(results: list[dict], command: str, fusion: bool = False) -> str:
     """The results as a Markdown page."""
-    lines = ['# Issue 16 "before": fk_node static FK on the UNIBO-like robot', '',
+    lines = [f'# Issue 16 "{"after" if fusion else "before"}": fk_node static FK on the '
+             'UNIBO-like robot' + (', load cells and inclinometer fused' if fusion else ''), '',
              'Simulated recordings (`recordings/uacdpr_like_4c_*`, model error from a perturbed '
              '"true" robot), nominal robot file, fk_node\'s processing in-process with its '
              'default parameters. Command (repository root):', '', '```sh', command, '```', '',
@@ -200,6 +226,10 @@ def markdown(results: list[dict], command: str) -> str:
     row('cold start finds no taut equilibrium', pct('cold_start_no_taut_equilibrium'))
     row('accepted', lambda r: str(r['counts'].get('accepted', 0)))
     row('accepted but unstable', pct('accepted_unstable'))
+    if fusion:
+        row('fused samples published', lambda r: str(r['fused_samples']))
+        row('... unstable at the measured (not the fused) lengths',
+            pct('accepted_unstable_at_measured_lengths'))
     row('accepted upside down (R_zz < 0)', pct('accepted_upside_down'))
     row('accepted with roll or pitch beyond 90 deg', pct('accepted_roll_or_pitch_beyond_90deg'))
     row('runs of unstable/upside-down results', lambda r: str(r['unstable_or_upside_down_runs']))
@@ -236,19 +266,23 @@ def main(argv=None) -> int:
                     help='directory for uacdpr_before.json and .md')
     ap.add_argument('--no-cold-scan', dest='cold_scan', action='store_false',
                     help='skip the per-message cold start scan')
+    ap.add_argument('--fusion', action='store_true',
+                    help='the "after": fuse the load cells and inclinometer (uacdpr_after.*)')
     args = ap.parse_args(argv)
     from cdpr_fk.robot import load_robot
     robot = load_robot(args.robot)
-    results = [run_recording(robot, Path(b).resolve(), args.cold_scan) for b in args.bags]
+    results = [run_recording(robot, Path(b).resolve(), args.cold_scan, args.fusion)
+               for b in args.bags]
     command = '.venv/bin/python bench/uacdpr_before.py' + ''.join(
         f' {shlex.quote(a)}' for a in (sys.argv[1:] if argv is None else argv))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / 'uacdpr_before.json').write_text(
+    stem = 'uacdpr_after' if args.fusion else 'uacdpr_before'
+    (out / f'{stem}.json').write_text(
         json.dumps({'command': command, 'robot': args.robot, 'results': results}, indent=2,
                    default=lambda o: o.item()) + '\n')
-    page = markdown(results, command)
-    (out / 'uacdpr_before.md').write_text(page + '\n')
+    page = markdown(results, command, args.fusion)
+    (out / f'{stem}.md').write_text(page + '\n')
     print(page)
     return 0
 
