@@ -88,15 +88,19 @@ def true_tensions(model, pose) -> np.ndarray:
     return np.linalg.lstsq(model.wrench_matrix(pose), w, rcond=None)[0]
 
 
-def run_recording(robot, bag_path: Path, cold_scan: bool = True, fusion: bool = False) -> dict:
-    """Replay one recording through fk_node's processor; return the figures (a dict)."""
+def run_recording(robot, bag_path: Path, cold_scan: bool = True, fusion: bool = False,
+                  config: dict | None = None) -> dict:
+    """Replay one recording through fk_node's processor; return the figures (a dict).
+
+    ``config``: FkConfig fields that override fk_node's defaults (``--config``).
+    """
     from cdpr_fk.kinetostatics import KinetostaticModel
     from cdpr_fk.nodes.fk_processor import FkProcessor
     from cdpr_fk.solvers import cold_start
     from cdpr_msgs_py import bags, topics
     from cdpr_msgs_py import conversions as conv
 
-    processor = FkProcessor(robot)
+    processor = FkProcessor(robot, **(config or {}))
     model = KinetostaticModel(robot)
     true_model = true_tension_model(bag_path)
     truth, cells = {}, {}
@@ -201,13 +205,14 @@ def _fmt(value, digits: int = 1) -> str:
     return '-' if value is None else f'{value:.{digits}f}'
 
 
-def markdown(results: list[dict], command: str, fusion: bool = False) -> str:
+def markdown(results: list[dict], command: str, fusion: bool = False, config=None) -> str:
     """The results as a Markdown page."""
     lines = [f'# Issue 16 "{"after" if fusion else "before"}": fk_node static FK on the '
              'UNIBO-like robot' + (', load cells and inclinometer fused' if fusion else ''), '',
              'Simulated recordings (`recordings/uacdpr_like_4c_*`, model error from a perturbed '
              '"true" robot), nominal robot file, fk_node\'s processing in-process with its '
-             'default parameters. Command (repository root):', '', '```sh', command, '```', '',
+             'default parameters' + (f' except {config}' if config else '') + '. Command '
+             '(repository root):', '', '```sh', command, '```', '',
              '| | ' + ' | '.join(Path(r['recording']).stem for r in results) + ' |',
              '|---|' + '---|' * len(results)]
 
@@ -268,20 +273,29 @@ def main(argv=None) -> int:
                     help='skip the per-message cold start scan')
     ap.add_argument('--fusion', action='store_true',
                     help='the "after": fuse the load cells and inclinometer (uacdpr_after.*)')
+    ap.add_argument('--config', action='append', default=[], metavar='FIELD=VALUE',
+                    help='an FkConfig field instead of its default, e.g. '
+                         'uncertainty_length_std=[0.0005] (YAML value; repeatable)')
+    ap.add_argument('--name', help='stem of the result files (default uacdpr_before / _after)')
     args = ap.parse_args(argv)
     from cdpr_fk.robot import load_robot
     robot = load_robot(args.robot)
-    results = [run_recording(robot, Path(b).resolve(), args.cold_scan, args.fusion)
+    import yaml
+    config = {}
+    for item in args.config:
+        field, _, value = item.partition('=')
+        config[field] = yaml.safe_load(value)
+    results = [run_recording(robot, Path(b).resolve(), args.cold_scan, args.fusion, config)
                for b in args.bags]
     command = '.venv/bin/python bench/uacdpr_before.py' + ''.join(
         f' {shlex.quote(a)}' for a in (sys.argv[1:] if argv is None else argv))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    stem = 'uacdpr_after' if args.fusion else 'uacdpr_before'
+    stem = args.name or ('uacdpr_after' if args.fusion else 'uacdpr_before')
     (out / f'{stem}.json').write_text(
         json.dumps({'command': command, 'robot': args.robot, 'results': results}, indent=2,
                    default=lambda o: o.item()) + '\n')
-    page = markdown(results, command, args.fusion)
+    page = markdown(results, command, args.fusion, config)
     (out / f'{stem}.md').write_text(page + '\n')
     print(page)
     return 0
