@@ -15,10 +15,18 @@ settings are measured the same way, and the default solver once more under
 
 Writes bench/results/node_rate.{json,md}. Run: ``make bench`` or
 ``.venv/bin/python bench/node_rate.py``.
+
+``--fusion-only``: fk_node at 1 kHz with load cells (``measured_tensions``)
+and an IMU at rest (``imu``) published beside the encoders, one of each per
+sample with the encoder's stamp, just before it (the simulated tensions plus
+0.5 N noise, the up vector through the mount plus 0.02 deg), and the same run
+without them as the baseline; the robot file gets an IMU mount if it has
+none. Writes bench/results/node_rate_fusion.{json,md}.
 """
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import platform
@@ -81,6 +89,39 @@ def make_messages(rate_hz: float, count: int, speed: float, robot_name: str = "c
         msg.position = positions[k % len(positions)].tolist()
         msgs.append(msg)
     return msgs
+
+
+def make_fusion_messages(rate_hz: float, count: int, speed: float, robot_file: str):
+    """(JointState, load-cell JointState, Imu) per sample of the spiral, looped to ``count``."""
+    sys.path.insert(0, str(REPO / "bench"))
+    from fusion_cost import make_samples
+
+    from cdpr_fk.robot import load_robot
+    from cdpr_fk.simulation import densify, spiral_path
+    from cdpr_fk.kinetostatics import KinetostaticModel
+
+    robot = load_robot(robot_file)
+    n = min(len(densify(spiral_path(KinetostaticModel(robot)), rate_hz, speed)) - 1, count)
+    samples = make_samples(robot, n)
+    samples = samples + samples[::-1]      # there and back again, so a long run never jumps
+    # a message object per sample: each gets its own stamp
+    return [tuple(copy.deepcopy(m) for m in samples[k % len(samples)]) for k in range(count)]
+
+
+def robot_file_with_imu(name_or_path: str, directory: Path) -> str:
+    """The robot file, or a copy of it with the IMU mount of bench/fusion_cost.py if it has none."""
+    import yaml
+    sys.path.insert(0, str(REPO / "bench"))
+    from fusion_cost import MOUNT
+
+    path = robot_path(name_or_path)
+    data = yaml.safe_load(Path(path).read_text())
+    if data.get("imu"):
+        return path
+    data["imu"] = MOUNT
+    out = directory / "robot_with_imu.yaml"
+    out.write_text(yaml.safe_dump(data))
+    return str(out)
 
 
 def receiver(out_path: str) -> None:
@@ -159,15 +200,23 @@ def echo_node() -> None:
         pass
 
 
-def run_rate(rate_hz: float, seconds: float, args, extra_params=(), echo=False) -> dict:
+def run_rate(rate_hz: float, seconds: float, args, extra_params=(), echo=False,
+             fusion=None) -> dict:
+    """One fk_node at ``rate_hz``; ``fusion``: "on" / "off" (sensor messages published or not)."""
     import tempfile
 
     import rclpy
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import JointState
+    from sensor_msgs.msg import Imu, JointState
 
     count = int(rate_hz * seconds)
-    msgs = make_messages(rate_hz, count, args.speed, args.robot)
+    sensors = None
+    if fusion is None:
+        msgs = make_messages(rate_hz, count, args.speed, args.robot)
+    else:
+        samples = make_fusion_messages(rate_hz, count, args.speed, args.robot)
+        msgs = [s[0] for s in samples]
+        sensors = [s[1:] for s in samples] if fusion == "on" else None
     if args.robot != "craft_like_4c":
         extra_params = ("-p", f"robot_description:={robot_path(args.robot)}", *extra_params)
     received_file = Path(tempfile.mkstemp(suffix=".json")[1])
@@ -192,8 +241,13 @@ def run_rate(rate_hz: float, seconds: float, args, extra_params=(), echo=False) 
         node = rclpy.create_node("node_rate_publisher")
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
         pub = node.create_publisher(JointState, "/cdpr/joint_states", qos)
+        sensor_pubs = []
+        if sensors is not None:
+            sensor_pubs = [node.create_publisher(JointState, "/cdpr/measured_tensions", qos),
+                           node.create_publisher(Imu, "/cdpr/imu", qos)]
         deadline = time.monotonic() + 60.0
-        while (pub.get_subscription_count() == 0 or node.count_subscribers("/cdpr/platform_pose") < 2) \
+        while (pub.get_subscription_count() == 0 or node.count_subscribers("/cdpr/platform_pose") < 2
+               or any(p.get_subscription_count() == 0 for p in sensor_pubs)) \
                 and time.monotonic() < deadline:
             time.sleep(0.05)
         # first message: the cold start, not timed
@@ -208,6 +262,8 @@ def run_rate(rate_hz: float, seconds: float, args, extra_params=(), echo=False) 
         keys = 2_000_000_000 + np.arange(len(msgs)) * 1000
         for k, msg in enumerate(msgs):
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(keys[k]), 1_000_000_000)
+            for extra in (sensors[k] if sensors is not None else ()):
+                extra.header.stamp.sec, extra.header.stamp.nanosec = msg.header.stamp.sec, msg.header.stamp.nanosec
         next_t = time.perf_counter()
         for k, msg in enumerate(msgs):
             while True:             # sleep most of the period, spin the last 0.3 ms
@@ -216,6 +272,9 @@ def run_rate(rate_hz: float, seconds: float, args, extra_params=(), echo=False) 
                     break
                 if next_t - now > 3e-4:
                     time.sleep(next_t - now - 2e-4)
+            if sensors is not None:
+                sensor_pubs[0].publish(sensors[k][0])
+                sensor_pubs[1].publish(sensors[k][1])
             sent[k] = time.perf_counter()
             pub.publish(msg)
             next_t += period
@@ -256,6 +315,7 @@ def run_rate(rate_hz: float, seconds: float, args, extra_params=(), echo=False) 
                        "p99": float(np.percentile(lat, 99)) if len(lat) else None,
                        "max": float(lat.max()) if len(lat) else None},
         "solve_time_ms": {"p50": diag_value("p50"), "p99": diag_value("p99")},
+        "fused_samples": diag_value("fused samples"),
         "cpu_fraction_of_one_core": float((cpu1 - cpu0) / (wall1 - wall0)),
         "rss_mib": {"start": rss0, "end": rss1},
         "duration_s": wall1 - wall0,
@@ -282,6 +342,8 @@ def main(argv=None):
                         help="only measure the rclpy echo baseline at 1 kHz and add it to the results")
     parser.add_argument("--covariance-only", action="store_true",
                         help="only fk_node at 1 kHz, counting poses and covariances -> node_rate_covariance.*")
+    parser.add_argument("--fusion-only", action="store_true",
+                        help="only fk_node at 1 kHz with and without load cells and IMU -> node_rate_fusion.*")
     parser.add_argument("--receiver", help=argparse.SUPPRESS)
     parser.add_argument("--echo-node", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -292,6 +354,8 @@ def main(argv=None):
     command = "python bench/node_rate.py " + " ".join(argv if argv is not None else sys.argv[1:])
     if args.covariance_only:
         return covariance_run(args, command)
+    if args.fusion_only:
+        return fusion_run(args, command)
     baseline = {"command": command, **run_rate(1000.0, args.seconds, args, echo=True)}
     print(json.dumps(baseline), flush=True)
     if args.baseline_only:
@@ -347,6 +411,32 @@ def covariance_run(args, command: str) -> None:
              f"{100 * r['covariance_fraction']:.2f} % | {lat['p50']:.3f} / {lat['p99']:.3f} / {lat['max']:.3f} | "
              f"{st['p50']} / {st['p99']} | {100 * r['cpu_fraction_of_one_core']:.0f} % |"]
     (out / "node_rate_covariance.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+def fusion_run(args, command: str) -> None:
+    """fk_node at 1 kHz without and with load cells + IMU beside the encoders, same run."""
+    import tempfile
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        args.robot = robot_file_with_imu(args.robot, Path(tmp))
+        runs = {mode: run_rate(1000.0, args.seconds, args, fusion=mode) for mode in ("off", "on")}
+    results = {"machine": f"{platform.processor() or platform.machine()}; {os.cpu_count()} cores",
+               "command": command, "pinned": bool(args.pin), "runs": runs}
+    (out / "node_rate_fusion.json").write_text(json.dumps(results, indent=2) + "\n")
+    lines = ["# fk_node at 1 kHz with load cells and IMU fused\n", f"Command: `{command}`  ",
+             f"Machine: {results['machine']}\n",
+             "| inputs | sent | poses | fused samples | latency p50 / p99 / max ms | solve p50 / p99 ms | CPU (1 core) |",
+             "|---|---|---|---|---|---|---|"]
+    for mode, r in runs.items():
+        lat, st = r["latency_ms"], r["solve_time_ms"]
+        label = "encoders + load cells + IMU" if mode == "on" else "encoders only"
+        lines.append(f"| {label} | {r['messages_sent']} | {100 * r['published_fraction']:.2f} % | "
+                     f"{r['fused_samples']} | {lat['p50']:.3f} / {lat['p99']:.3f} / {lat['max']:.3f} | "
+                     f"{st['p50']} / {st['p99']} | {100 * r['cpu_fraction_of_one_core']:.0f} % |")
+    (out / "node_rate_fusion.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 
