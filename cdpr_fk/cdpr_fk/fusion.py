@@ -305,7 +305,7 @@ class StaticFusion:
         self.samples = 0                  # fused samples published
         self.cold_starts = 0
         self.consecutive_failures = 0
-        self.last_inputs = ''
+        self.last_inputs = 0              # flags of the last fused sample
         self._last = None                 # (lengths, wrench, solve time) of the last sample
         self._accepted = None             # the same of the last published fused sample
         self._result = None
@@ -364,6 +364,10 @@ class StaticFusion:
         self.samples += 1
         self._accepted = self._last
         self._accepted_result = None
+        # the estimator's own record of its last publication is older now (its
+        # last_accepted returns this one until its solver publishes again)
+        est._fast_inputs = est._fast_result = est._last_accepted = None
+        est._last_is_fast = False
         est.last_status = STATUS_OK
         if flags & WANT_COVARIANCE:
             self._covariance()

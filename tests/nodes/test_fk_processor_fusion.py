@@ -222,3 +222,31 @@ def test_near_singular_lengths_publish_with_load_cells_and_name_the_slack_cable_
     assert np.abs(result.pose[:3] - pose[:3]).max() < 5e-3
     d = diagnostics(proc)
     assert d['fused inputs'] == 'measured_tensions' and d['fusion cold starts'] == '1'
+
+
+def test_fused_and_unfused_samples_alternate_and_diagnostics_follow(robot, truth):
+    """last_accepted and the diagnostics name whichever path published last."""
+    pose, tensions, la = truth[0]
+    off = la + 1e-3 * DIAGONAL                   # lengths alone: no taut equilibrium
+    ns = [k * STEP_NS for k in range(1, 6)]
+    proc = FkProcessor(robot, solver='newton')
+    est = proc.estimator
+    assert proc.handle_tensions(load_cells(robot, tensions + 3.0, ns[0]))   # a disagreement
+    assert proc.handle_joint_state(joint_state(robot, la, ns[0])) is not None
+    fused_lengths = est.last_accepted[1].copy()
+    assert not np.array_equal(fused_lengths, la)           # the fused state's xi(s, t)
+    # an unfused sample (the load cells stale by then) is published by the solver
+    assert proc.handle_joint_state(joint_state(robot, la, ns[0] + 10 ** 9)) is not None
+    np.testing.assert_array_equal(est.last_accepted[1], la)
+    assert diagnostics(proc)['fused inputs'] == 'none'
+    # fused again, then an unfused sample that fails: the fused one stays the last published
+    assert proc.handle_tensions(load_cells(robot, tensions + 3.0, ns[0] + 2 * 10 ** 9))
+    assert proc.handle_joint_state(joint_state(robot, la, ns[0] + 2 * 10 ** 9)) is not None
+    published = est.pose.copy()
+    assert proc.handle_joint_state(joint_state(robot, off, ns[0] + 3 * 10 ** 9)) is None
+    result, xi, _ = est.last_accepted
+    np.testing.assert_array_equal(result.pose, published)
+    np.testing.assert_array_equal(est.pose, published)
+    d = diagnostics(proc)
+    assert d['last status'] == 'slack' and d['stable'] == 'true'
+    assert 'cable_4' in d['last error']
