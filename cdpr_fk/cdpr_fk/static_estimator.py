@@ -279,8 +279,10 @@ class StaticEstimator:
     @property
     def last_accepted(self):
         """(FKResult, undeformed lengths, wrench or None) of the last published solve."""
-        if self.sensor_fusion.owns_last and self.sensor_fusion.last_accepted is not None:
-            return self.sensor_fusion.last_accepted
+        if self._last_accepted is None and self._fast_inputs is None:
+            fused = self.sensor_fusion.last_accepted   # published after the solver's last
+            if fused is not None:
+                return fused
         if self._last_accepted is None and self._fast_inputs is not None:
             lengths, wrench, _ = self._fast_inputs
             return self._fast_accepted(), lengths, wrench
