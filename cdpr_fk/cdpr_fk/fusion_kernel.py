@@ -499,8 +499,7 @@ def fused_message(blob, lengths_hat, wrench, has_wrench, flags, t_meas, t_var, i
     angles[:] = y[3:6]          # before finish_output makes them canonical
     status = finish_output(out, lengths_hat, ea, settings[SET_R],
                            cost if converged else math.inf, it, 0.0, NOT_A_THRESHOLD,
-                           settings[SET_MAX_STRAIN], params, J, True, wrench_n, use_com,
-                           segment(blob, SEG_FINISH_WORK))
+                           settings[SET_MAX_STRAIN], params, J, segment(blob, SEG_FINISH_WORK))
     info[INFO_COST] = cost
     info[INFO_ITERATIONS] = it
     info[INFO_CONVERGED] = 1.0 if converged else 0.0
