@@ -155,11 +155,16 @@ class StaticEstimator:
         self.covariance_failed = 0
         self._uncertainty_key = None
         self.cold_start_after_failures = 1
+        from .fusion import StaticFusion           # load cells / IMU in the solve (issue 16)
+        self.sensor_fusion = StaticFusion(self)
         self.configure(config)
 
     # ------------------------------------------------------------- Estimator interface
     def add_lengths(self, stamp_ns: int, lengths, wrench, imu=None, tensions=None) -> str:
         """Solve one sample; ``'ok'`` (outputs filled) or the status that published nothing."""
+        if (imu is not None or tensions is not None) and self.sensor_fusion.usable(imu, tensions):
+            return self.sensor_fusion.add_lengths(stamp_ns, lengths, wrench, imu, tensions)
+        self.sensor_fusion.owns_last = False
         result = self._solve(lengths, wrench)
         if result is None:
             self.pose_covariance = None
@@ -218,6 +223,7 @@ class StaticEstimator:
         self.fusion = {'tension_std': config.fusion_tension_std,
                        'tilt_std': config.fusion_tilt_std, 'accel_std': config.fusion_accel_std,
                        'gyro_std': config.fusion_gyro_std, 'max_age': config.fusion_max_age}
+        self.sensor_fusion.configure(config)      # weights of the fused rows (validated above)
 
     def warm_up(self) -> float:
         """Compile or load every kernel of the solve path (cdpr_fk.solvers.warm_up)."""
@@ -283,11 +289,17 @@ class StaticEstimator:
     @property
     def last_result(self):
         """Return the last solve's FKResult (any outcome), None before the first sample."""
+        if self.sensor_fusion.owns_last:
+            return self.sensor_fusion.last_result
         return self._fast_accepted() if self._last_is_fast else self._last_result
 
     @property
     def last_accepted(self):
         """(FKResult, undeformed lengths, wrench or None) of the last published solve."""
+        if self._last_accepted is None and self._fast_inputs is None:
+            fused = self.sensor_fusion.last_accepted   # published after the solver's last
+            if fused is not None:
+                return fused
         if self._last_accepted is None and self._fast_inputs is not None:
             lengths, wrench, _ = self._fast_inputs
             return self._fast_accepted(), lengths, wrench
@@ -511,6 +523,7 @@ class StaticEstimator:
         ]
         values += [(f'failed {status}', str(n)) for status, n in sorted(self.failed.items())]
         values += self.uncertainty_diagnostics()
+        values += self.sensor_fusion.diagnostics()
         return values
 
     def uncertainty_diagnostics(self) -> list[tuple[str, str]]:
