@@ -19,6 +19,12 @@ from typing import Iterator, Sequence
 import domain_coordinator
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
+
+#: replay_node arguments of a replay -> fk_node -> compare_node run: wait for the FK
+#: input *and* the truth topics (names absent from a bag are ignored). Without them
+#: a compare_node that starts after fk_node on a loaded machine misses the first messages.
+REPLAY_WAIT_FOR_PIPELINE = ['-p', 'wait_for_topics:=[/cdpr/joint_states, /laser_tracker/pose, '
+                            '/load_cells/tensions]']
 # Not .resolve(): the venv's python is a symlink to the base interpreter.
 VENV_BIN = Path(sys.executable).absolute().parent if (Path(sys.executable).parent / "fk_node").exists() \
     else REPO_ROOT / ".venv" / "bin"

@@ -13,7 +13,8 @@ import json
 
 import pytest
 
-from harness import REPO_ROOT, ros_environment, start_node, stop_node, wait_for
+from harness import (REPLAY_WAIT_FOR_PIPELINE, REPO_ROOT, ros_environment, start_node, stop_node,
+                     wait_for)
 
 from cdpr_fk.robot import packaged_robot_path
 from cdpr_fk.tools.calibrate import main as calibrate_main
@@ -37,7 +38,8 @@ def _pipeline(bag, robot, report_dir, extra=()):
             '-p', f'robot_description:={robot}', '-p', f'expected_samples:={expected}',
             '-p', 'idle_timeout:=30.0'], env=env)
         rep = start_node('replay_node', ['--ros-args', '-p', f'bag:={bag}', '-p', 'rate:=1.0',
-                                         '-p', 'wait_for_subscribers:=20.0'], env=env)
+                                         '-p', 'wait_for_subscribers:=20.0']
+                         + REPLAY_WAIT_FOR_PIPELINE, env=env)
         try:
             assert wait_for(lambda: cmp_.poll() is not None, 120.0)
         finally:

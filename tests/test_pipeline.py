@@ -16,7 +16,8 @@ import json
 
 import pytest
 
-from harness import REPO_ROOT, ros_environment, start_node, stop_node, wait_for
+from harness import (REPLAY_WAIT_FOR_PIPELINE, REPO_ROOT, ros_environment, start_node, stop_node,
+                     wait_for)
 
 from cdpr_fk.robot import packaged_robot_path
 from cdpr_msgs_py import bags
@@ -44,7 +45,8 @@ def _pipeline(bag, report_dir, rate=1.0, robot_name='craft_like_4c'):
             # loaded machine (the report would otherwise be written before the FK answers)
             '-p', 'idle_timeout:=30.0'], env=env)
         rep = start_node('replay_node', ['--ros-args', '-p', f'bag:={bag}', '-p', f'rate:={rate}',
-                                         '-p', 'wait_for_subscribers:=20.0'], env=env)
+                                         '-p', 'wait_for_subscribers:=20.0']
+                         + REPLAY_WAIT_FOR_PIPELINE, env=env)
         try:
             assert wait_for(lambda: cmp_.poll() is not None, 90.0)
         finally:

@@ -12,7 +12,7 @@ import json
 import numpy as np
 import pytest
 
-from harness import ros_environment, start_node, stop_node, wait_for
+from harness import REPLAY_WAIT_FOR_PIPELINE, ros_environment, start_node, stop_node, wait_for
 
 from cdpr_fk.nodes.sim_recording import NoiseSettings, generate
 from cdpr_fk.robot import packaged_robot_path
@@ -38,7 +38,8 @@ def test_nees_of_a_noisy_encoder_recording_is_consistent(tmp_path):
             '--ros-args', '-r', '__ns:=/cdpr', '-p', f'report_dir:={report_dir}',
             '-p', f'expected_samples:={n}', '-p', 'idle_timeout:=30.0'], env=env)
         rep = start_node('replay_node', ['--ros-args', '-p', f'bag:={bag}', '-p', 'rate:=1.0',
-                                         '-p', 'wait_for_subscribers:=20.0'], env=env)
+                                         '-p', 'wait_for_subscribers:=20.0']
+                         + REPLAY_WAIT_FOR_PIPELINE, env=env)
         try:
             assert wait_for(lambda: cmp_.poll() is not None, 90.0)
         finally:

@@ -126,7 +126,10 @@ def main(argv=None) -> int:
             procs['replay_node'] = subprocess.Popen(
                 _command('replay_node', 'cdpr_fk.nodes.replay_node')
                 + ['--ros-args', '-p', f'bag:={bag}', '-p', f'rate:={args.rate}',
-                   '-p', 'wait_for_subscribers:=30.0'],
+                   '-p', 'wait_for_subscribers:=30.0',
+                   # the truth topics too: compare_node may come up after fk_node
+                   '-p', 'wait_for_topics:=[/cdpr/joint_states, /laser_tracker/pose, '
+                   '/load_cells/tensions]'],
                 env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
             th = threading.Thread(target=_pump, args=(procs['replay_node'].stdout, '[replay]',
                                                       logs['replay_node'], True), daemon=True)
