@@ -283,7 +283,7 @@ class StaticEstimator:
             lengths, wrench, elapsed = self._fast_inputs
             self._fast_result = self._result_from_output(
                 self.model, self._fast_out, lengths, self.solver.name, self.solver.accept_loss,
-                elapsed)
+                elapsed, wrench=wrench)
         return self._fast_result
 
     @property
