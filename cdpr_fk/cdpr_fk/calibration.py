@@ -1,25 +1,26 @@
 """
-Calibration: identify a robot's parameters from encoder, laser-tracker and load-cell data.
+Calibration: identify a robot's parameters from encoders and a laser tracker, load cells, IMU.
 
 Weighted nonlinear least squares over the parameters theta (P,) and, per
 sample k, the pose s_k (6,) and tensions t_k (m,). Residuals, each divided by
-its standard deviation:
-
-* the model's m+6 equilibrium residuals (:func:`cdpr_fk.parameters.model_terms`):
-  lengths with the encoder std, force and torque rows with small stds (the
-  statics hold nearly exactly);
-* the tracker: position (3) and, for a 6-DOF tracker, the Euler angles (3),
-  with a Huber loss (by iteratively reweighted least squares) against
-  outliers;
-* the load cells (m), if present;
-* priors ``(theta - theta_nominal) / prior_std``, so that what the data
-  cannot see stays nominal.
+its standard deviation (:mod:`cdpr_fk.calibration_models`): the model's m+6
+equilibrium equations; the tracker (position, and orientation for a 6-DOF
+tracker, with a Huber loss against outliers); the load cells through their
+gains and offsets; the direction of gravity seen by an IMU / inclinometer;
+and priors ``(theta - theta_nominal) / prior_std``, so that what the data
+cannot see stays nominal. Without a tracker the same problem self-calibrates
+from the redundancy of the other sensors.
 
 The Jacobian is block sparse: each sample's rows depend on its own 6+m
 unknowns and on theta. Levenberg-Marquardt steps eliminate the per-sample
-unknowns (Schur complement, batched 10x10 solves for m = 4) and solve the
-P x P reduced system; the covariance of theta is the inverse of that reduced
-matrix at the solution (with the priors). Nothing here imports ROS.
+unknowns (Schur complement, batched (6+m)x(6+m) solves) and solve the P x P
+reduced system; the covariance of theta is the inverse of that reduced
+matrix at the solution (with the priors). The fit quality is chi-square per
+degree of freedom (:attr:`CalibrationResult.chi_square_per_dof`). A fit that
+cannot start, cannot leave the nominal values or diverges raises
+:class:`CalibrationError`. Data handling lives in
+:mod:`cdpr_fk.calibration_data`, the identifiability analysis and FK errors in
+:mod:`cdpr_fk.calibration_report`. Nothing here imports ROS.
 """
 from __future__ import annotations
 
@@ -30,69 +31,20 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from .calibration_data import (  # noqa: F401 - the public API of the calibration
+    average_holds, count_distinct_poses, drop_non_finite, find_holds,
+    identity_orientation_while_rotating, Measurements)
+from .calibration_models import sensor_blocks
+from .calibration_report import (  # noqa: F401
+    fit_residuals, fk_errors, FKErrors, unidentifiable_combinations)
 from .kinetostatics import KinetostaticModel
-from .parameters import (DEFAULT_KINDS, model_terms, parameter_names, ParameterSet)
+from .parameters import DEFAULT_KINDS, parameter_names, ParameterSet, PULLEY_KINDS
 from .robot import Robot
-from .solvers import cold_start, initial_tensions, NewtonSolver
+from .solvers import cold_start, initial_tensions, newton_solve
 
 
 class CalibrationError(ValueError):
     """Data that cannot calibrate the robot, or a fit that failed; one line, says why."""
-
-
-@dataclass
-class Measurements:
-    """
-    Paired calibration samples (one per encoder reading or per averaged static hold).
-
-    Attributes
-    ----------
-    positions : array (N, m)
-        Encoder positions, units of ``length_per_unit``, robot cable order.
-    tracker_poses : array (N, 6)
-        Tracker pose [x, y, z, roll, pitch, yaw] (m, rad), base frame; NaN
-        angles for a position-only tracker.
-    tensions : array (N, m) or None
-        Load-cell tensions, N.
-    wrenches : array (N, 6) or None
-        Recorded external wrench [N, N m], base frame; None: the robot's weight.
-    counts : array (N,)
-        Raw samples averaged into each sample (1 without hold averaging).
-    stamps : array (N,)
-        s.
-
-    """
-
-    positions: np.ndarray
-    tracker_poses: np.ndarray
-    tensions: np.ndarray | None = None
-    wrenches: np.ndarray | None = None
-    counts: np.ndarray | None = None
-    stamps: np.ndarray | None = None
-
-    def __post_init__(self):
-        self.positions = np.asarray(self.positions, dtype=float)
-        self.tracker_poses = np.asarray(self.tracker_poses, dtype=float)
-        n = len(self.positions)
-        if self.counts is None:
-            self.counts = np.ones(n)
-        if self.stamps is None:
-            self.stamps = np.arange(n, dtype=float)
-
-    def __len__(self) -> int:
-        return len(self.positions)
-
-    @property
-    def six_dof(self) -> bool:
-        """Tell whether the tracker gives orientations."""
-        return bool(np.isfinite(self.tracker_poses[:, 3:]).all())
-
-    def subset(self, index) -> 'Measurements':
-        """Return the samples ``index`` (array of indices or mask)."""
-        def pick(a):
-            return None if a is None else np.asarray(a)[index]
-        return Measurements(self.positions[index], self.tracker_poses[index], pick(self.tensions),
-                            pick(self.wrenches), pick(self.counts), pick(self.stamps))
 
 
 @dataclass
@@ -103,7 +55,8 @@ class NoiseModel:
     Defaults: encoder = quantum / sqrt(12) of a 16384-count encoder on a
     0.04 m drum (15.3 um quantum); tracker = Leica AT901 (15 um + 6 um/m of
     distance from ``tracker_position``, 0.01 deg); load cells 1 N (FUTEK in
-    our simulations); the statics nearly hard (1 mN, 0.1 mN m).
+    our simulations); IMU / inclinometer 0.01 deg per tilt axis; the statics
+    nearly hard (1 mN, 0.1 mN m).
     """
 
     encoder_std: float = 2 * math.pi * 0.04 / 16384 / math.sqrt(12)   # m
@@ -112,9 +65,19 @@ class NoiseModel:
     tracker_position: tuple = (1.5, -1.5, 0.0)  # m, base frame
     tracker_angle_std: float = math.radians(0.01)  # rad
     load_cell_std: float = 1.0                 # N
+    imu_std: float = math.radians(0.01)        # rad, per tilt axis
     force_std: float = 1e-3                    # N
     torque_std: float = 1e-4                   # N m
     huber: float = 3.0                         # tracker residual norm (in std) where Huber starts
+
+    def __post_init__(self):
+        for name in ('encoder_std', 'tracker_angle_std', 'load_cell_std', 'imu_std',
+                     'force_std', 'torque_std', 'huber'):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise CalibrationError(f'{name} must be a positive number, got {value}')
+        if not (self.tracker_std > 0 and self.tracker_std_per_m >= 0):
+            raise CalibrationError('tracker_std must be positive and tracker_std_per_m >= 0')
 
 
 @dataclass
@@ -125,146 +88,92 @@ class CalibrationResult:
     names: list
     nominal: np.ndarray           # theta of the nominal robot (P,)
     fitted: np.ndarray            # theta fitted (P,)
-    std: np.ndarray               # posterior std (P,)
+    std: np.ndarray               # posterior std (P,), scaled as covariance_scale says
     prior_std: np.ndarray         # (P,)
     covariance: np.ndarray        # (P, P)
     poses: np.ndarray             # fitted per-sample poses (N, 6)
     tensions: np.ndarray          # fitted per-sample tensions (N, m)
     iterations: int
     cost_initial: float
-    cost_final: float
+    cost_final: float             # chi-square: sum of squared normalized residuals (priors in)
     unidentifiable: list = field(default_factory=list)
     residuals: dict = field(default_factory=dict)
     samples: int = 0
     tracker_weights: np.ndarray | None = None
-    residual_count: int = 0       # whitened residuals in the cost (with the priors)
+    residual_count: int = 0       # normalized residuals in the cost (measured rows + priors)
+    unknown_count: int = 0        # unknowns: N (6 + m) states + P parameters
+    dropped: dict = field(default_factory=dict)   # kind -> non-finite values left out
+    notes: list = field(default_factory=list)     # what the data made the fit decide
+    covariance_scale: float = 1.0  # factor applied to the covariance (chi2: chi2 per dof)
+    measurements: Measurements | None = None      # the samples fitted (after cleaning)
+
+    @property
+    def degrees_of_freedom(self) -> int:
+        """Residuals minus unknowns (per-sample states included)."""
+        return self.residual_count - self.unknown_count
+
+    @property
+    def chi_square_per_dof(self) -> float:
+        """Chi-square per degree of freedom: about 1 when the noise model fits the data."""
+        return self.cost_final / max(self.degrees_of_freedom, 1)
 
 
 def default_parameter_names(robot: Robot, with_load_cells: bool) -> list[str]:
-    """Exit/anchor points, offsets, gains, centre of mass, stiffness; mass with load cells."""
-    kinds = DEFAULT_KINDS + (('mass',) if with_load_cells else ())
+    """Exit/anchor points, offsets, gains, centre of mass, stiffness (+ pulleys; mass w/ cells)."""
+    kinds = DEFAULT_KINDS + (PULLEY_KINDS if robot.has_pulleys else ()) + (
+        ('mass',) if with_load_cells else ())
     return parameter_names(robot, kinds)
 
 
-def find_holds(positions: np.ndarray, tolerance: np.ndarray, min_samples: int = 5) -> list:
-    """
-    Find runs of consecutive samples whose positions stay within ``tolerance`` of the run's first.
-
-    positions (N, m), tolerance (m,) in encoder units. Returns a list of index
-    arrays, one per run of at least ``min_samples``.
-    """
-    holds, start = [], 0
-    n = len(positions)
-    for k in range(1, n + 1):
-        if k == n or np.any(np.abs(positions[k] - positions[start]) > tolerance):
-            if k - start >= min_samples:
-                holds.append(np.arange(start, k))
-            start = k
-    return holds
-
-
-def average_holds(meas: Measurements, tolerance: np.ndarray, min_samples: int = 5
-                  ) -> Measurements | None:
-    """One averaged sample per static hold (see :func:`find_holds`); None if there are none."""
-    holds = find_holds(meas.positions, tolerance, min_samples)
-    if not holds:
-        return None
-
-    def mean(a, angles=False):
-        if a is None:
-            return None
-        out = []
-        for h in holds:
-            block = a[h]
-            if angles:  # mean of angles near each other: unwrap about the first
-                block = block[0] + np.angle(np.exp(1j * (block - block[0])))
-            out.append(block.mean(axis=0))
-        return np.array(out)
-    poses = np.concatenate([mean(meas.tracker_poses[:, :3]),
-                            mean(meas.tracker_poses[:, 3:], angles=True)], axis=1)
-    return Measurements(mean(meas.positions), poses, mean(meas.tensions), mean(meas.wrenches),
-                        np.array([len(h) for h in holds], dtype=float),
-                        np.array([meas.stamps[h].mean() for h in holds]))
-
-
-def count_distinct_poses(positions: np.ndarray, radius: float = 0.01,
-                         stop_at: int | None = None) -> int:
-    """
-    Greedy count of tracker positions (N, 3) at least ``radius`` m from each other.
-
-    Stops counting at ``stop_at`` (enough to know there are that many).
-    """
-    centres = np.empty((0, 3))
-    for p in positions:
-        if len(centres) == 0 or np.min(np.sum((centres - p) ** 2, axis=1)) >= radius**2:
-            centres = np.vstack([centres, p])
-            if stop_at is not None and len(centres) >= stop_at:
-                break
-    return len(centres)
-
-
-def _wrap(a):
-    return (a + np.pi) % (2 * np.pi) - np.pi
-
-
 class _Problem:
-    """Residuals, Jacobian blocks and LM steps of one calibration problem."""
+    """Residual blocks, their normal equations and the Schur-complement LM step."""
 
     def __init__(self, pset: ParameterSet, meas: Measurements, noise: NoiseModel,
-                 prior_std: np.ndarray, theta0: np.ndarray):
+                 prior_std: np.ndarray, theta0: np.ndarray, use_tracker: bool = True):
         self.pset, self.meas, self.noise = pset, meas, noise
         self.prior_std, self.theta0 = prior_std, theta0
-        robot = pset.reference
-        m = robot.num_cables
-        self.m = m
-        self.dof = 6 if meas.six_dof else 3
-        counts = np.sqrt(meas.counts)
-        dist = np.linalg.norm(meas.tracker_poses[:, :3] - np.asarray(noise.tracker_position),
-                              axis=1)
-        pos_std = (noise.tracker_std + noise.tracker_std_per_m * dist) / counts
-        tr_std = np.empty((len(meas), self.dof))
-        tr_std[:, :3] = pos_std[:, None]
-        if self.dof == 6:
-            tr_std[:, 3:] = noise.tracker_angle_std / counts[:, None]
-        self.tracker_std = tr_std
-        self.model_std = np.concatenate([np.full(m, noise.encoder_std),
-                                         np.full(3, noise.force_std),
-                                         np.full(3, noise.torque_std)])
-        self.cells_std = (None if meas.tensions is None
-                          else noise.load_cell_std / counts[:, None] * np.ones((1, m)))
-        self.weights = np.ones(len(meas))   # Huber weights of the tracker rows
+        self.m = pset.reference.num_cables
+        self.blocks = sensor_blocks(pset, meas, noise, use_tracker=use_tracker)
+        self.tracker = next((b for b in self.blocks if b.name == 'tracker'), None)
 
     def evaluate(self, theta, X, want_jacobian=True, want_parameters=True):
-        """Whitened residual blocks (and Jacobian blocks) at (theta, X)."""
-        m, meas = self.m, self.meas
+        """Whitened residuals r (N, K), priors rp (P,), and A (N, K, 6+m), B (N, K, P)."""
         robot = self.pset.robot(theta)
-        e, Jx, Jp = model_terms(self.pset, robot, X[:, :6], X[:, 6:], meas.positions,
-                                meas.wrenches, want_parameters=want_jacobian and want_parameters)
-        rm = e / self.model_std
-        tr = X[:, :self.dof] - meas.tracker_poses[:, :self.dof]
-        if self.dof == 6:
-            tr[:, 3:] = _wrap(tr[:, 3:])
-        rt = tr / self.tracker_std * np.sqrt(self.weights)[:, None]
-        blocks = [rm, rt]
-        if self.cells_std is not None:
-            blocks.append((X[:, 6:] - meas.tensions) / self.cells_std)
-        r = np.concatenate(blocks, axis=1)
+        parts = [b.evaluate(theta, robot, X, want_jacobian, want_parameters)
+                 for b in self.blocks]
+        r = np.concatenate([p[0] for p in parts], axis=1)
         rp = (theta - self.theta0) / self.prior_std
         if not want_jacobian:
             return r, rp, None, None
-        n = len(meas)
-        nx = 6 + m
-        A = np.zeros((n, r.shape[1], nx))
-        A[:, :m + 6] = Jx / self.model_std[None, :, None]
-        rows = m + 6
-        for j in range(self.dof):
-            A[:, rows + j, j] = np.sqrt(self.weights) / self.tracker_std[:, j]
-        rows += self.dof
-        if self.cells_std is not None:
-            for i in range(m):
-                A[:, rows + i, 6 + i] = 1.0 / self.cells_std[:, i]
-        Bm = None if Jp is None else Jp / self.model_std[None, :, None]
-        return r, rp, A, Bm
+        A = np.concatenate([p[1] for p in parts], axis=1)
+        B = None
+        if want_parameters:
+            B = np.concatenate([np.zeros(p[0].shape + (len(theta),)) if p[2] is None else p[2]
+                                for p in parts], axis=1)
+        return r, rp, A, B
+
+    def cost(self, theta, X) -> float:
+        r, rp, _, _ = self.evaluate(theta, X, want_jacobian=False)
+        return float(np.sum(r * r) + rp @ rp)
+
+    def used_rows(self) -> int:
+        """Measured residual rows plus the P prior rows."""
+        return sum(b.used_rows() for b in self.blocks) + len(self.theta0)
+
+    def unknowns(self) -> int:
+        return len(self.meas) * (6 + self.m) + len(self.theta0)
+
+    def non_finite(self, theta, X) -> str:
+        """Say which residuals are not finite (for the error message)."""
+        robot = self.pset.robot(theta)
+        for b in self.blocks:
+            r = b.evaluate(theta, robot, X, False, False)[0]
+            bad = ~np.isfinite(r).all(axis=1)
+            if bad.any():
+                k = int(np.flatnonzero(bad)[0])
+                return (f'the {b.name} residuals are not finite at {int(bad.sum())} of '
+                        f'{len(bad)} samples (first at stamp {self.meas.stamps[k]:.6f} s)')
+        return 'the prior residuals are not finite'
 
     def refine_states(self, theta, X, cost, steps=3):
         """
@@ -286,20 +195,15 @@ class _Problem:
             X, cost = X + dX, new_cost
         return X, cost
 
-    def cost(self, theta, X) -> float:
-        r, rp, _, _ = self.evaluate(theta, X, want_jacobian=False)
-        return float(np.sum(r * r) + rp @ rp)
-
-    def normal_blocks(self, r, rp, A, Bm):
-        m = self.m
+    def normal_blocks(self, r, rp, A, B):
         At = A.transpose(0, 2, 1)
         Hxx = At @ A
-        Hxt = At[:, :, :m + 6] @ Bm
-        P = Bm.shape[2]
-        Bf = Bm.reshape(-1, P)
+        Hxt = At @ B
+        P = B.shape[2]
+        Bf = B.reshape(-1, P)
         Htt = Bf.T @ Bf + np.diag(1.0 / self.prior_std**2)
         gx = (At @ r[..., None])[..., 0]
-        gt = Bf.T @ r[:, :m + 6].reshape(-1) + rp / self.prior_std
+        gt = Bf.T @ r.reshape(-1) + rp / self.prior_std
         return Hxx, Hxt, Htt, gx, gt
 
     @staticmethod
@@ -320,47 +224,91 @@ class _Problem:
         rhs = gt - Hxt.reshape(-1, P).T @ hg.reshape(-1)
         return S, rhs, Hinv, hg, Y
 
-    def huber_weights(self, theta, X) -> np.ndarray:
-        tr = X[:, :self.dof] - self.meas.tracker_poses[:, :self.dof]
-        if self.dof == 6:
-            tr[:, 3:] = _wrap(tr[:, 3:])
-        z = np.sqrt(np.mean((tr / self.tracker_std) ** 2, axis=1))
-        c = self.noise.huber
-        return np.where(z <= c, 1.0, c / np.maximum(z, 1e-300))
-
 
 def initial_states(robot: Robot, meas: Measurements) -> np.ndarray:
     """
     Per-sample [pose, tensions] (N, 6+m) to start the fit from.
 
-    Position from the tracker; orientation from the tracker, or for a
-    position-only tracker by Newton FK with ``robot`` from the tracker
-    position; tensions from the load cells, else the least-squares statics at
-    that pose.
+    With a tracker: position from the tracker; orientation from the tracker,
+    or where it has none by Newton FK with ``robot`` from the tracker
+    position. Without a tracker: FK with ``robot`` from the encoders (cold
+    start). Tensions from the statics at that pose.
     """
     model = KinetostaticModel(robot)
     m = robot.num_cables
-    X = np.empty((len(meas), 6 + m))
-    X[:, :6] = meas.tracker_poses
-    from .solvers import newton_solve
+    X = np.full((len(meas), 6 + m), np.nan)
     for k in range(len(meas)):
         wrench = None if meas.wrenches is None else meas.wrenches[k]
-        pose = X[k, :6].copy()
+        la = robot.undeformed_lengths_from_positions(meas.positions[k])
+        if not meas.has_tracker:
+            result = cold_start(model, la, wrench)
+            X[k, :6], X[k, 6:] = result.pose, result.tensions
+            continue
+        pose = meas.tracker_poses[k].copy()
         if not np.isfinite(pose[3:]).all():
             pose[3:] = 0.0
-            la = robot.undeformed_lengths_from_positions(meas.positions[k])
             y, _, _ = newton_solve(model, la, wrench, pose, initial_tensions(model, pose, wrench))
             pose[3:] = y[3:6] if np.isfinite(y).all() else 0.0
-            X[k, :6] = pose
-        X[k, 6:] = (meas.tensions[k] if meas.tensions is not None
-                    else initial_tensions(model, pose, wrench))
+        X[k, :6] = pose
+        X[k, 6:] = initial_tensions(model, pose, wrench)
     return X
+
+
+def _check_data(nominal: Robot, meas: Measurements, pset: ParameterSet, notes: list):
+    """Raise CalibrationError for data that cannot identify ``pset``; returns None."""
+    P = len(pset)
+    if meas.has_tracker:
+        dof = 6 if meas.six_dof else 3
+        needed = math.ceil(P / dof) + 1
+        distinct = count_distinct_poses(meas.tracker_poses[:, :3], stop_at=needed)
+        what = f'distinct tracker poses (10 mm apart) are too few for {P} parameters with a ' \
+               f'{dof}-DOF tracker'
+    else:
+        dof = (nominal.num_cables if meas.tensions is not None else 0) + (
+            2 if meas.imu is not None else 0)
+        needed = math.ceil(P / dof) + 1
+        lengths = nominal.undeformed_lengths_from_positions(meas.positions)
+        distinct = count_distinct_poses(lengths, stop_at=needed)
+        what = f'distinct encoder configurations (10 mm apart) are too few for {P} parameters ' \
+               f'from {dof} redundant sensor values per sample'
+    if distinct < needed:
+        raise CalibrationError(f'{distinct} {what}: at least {needed} are needed')
+
+
+def _prepare(nominal: Robot, meas: Measurements, use_tracker: bool, notes: list,
+             angle_std: float) -> Measurements:
+    """Clean the samples, choose the sensors, detect an identity-quaternion tracker."""
+    if not use_tracker:
+        meas = dataclasses.replace(meas, tracker_poses=None)
+    meas = drop_non_finite(meas)
+    if meas.has_tracker and (len(meas) == 0 or not np.isfinite(meas.tracker_poses[:, :3]).any()):
+        raise CalibrationError('no laser-tracker poses paired with encoder readings')
+    if len(meas) == 0:
+        raise CalibrationError('no sample with finite encoder positions')
+    if not meas.has_tracker and meas.tensions is None and meas.imu is None:
+        raise CalibrationError('without a tracker, load cells or an IMU are needed '
+                               '(none in the data)')
+    if meas.six_dof and not np.any(meas.tracker_poses[:, 3:6][np.isfinite(
+            meas.tracker_poses[:, 3:6])]):
+        # every orientation exactly identity: a position-only tracker if the platform turns
+        pos_only = dataclasses.replace(meas, tracker_poses=meas.tracker_poses.copy())
+        pos_only.tracker_poses[:, 3:] = np.nan
+        angles = initial_states(nominal, pos_only)[:, 3:6]
+        spread = identity_orientation_while_rotating(meas, angles, angle_std)
+        if spread is not None:
+            notes.append(f'every tracker orientation is the identity while the platform turns '
+                         f'by {math.degrees(spread):.3g} deg (encoders, nominal robot): '
+                         'taken as a position-only tracker')
+            meas = pos_only
+    return meas
 
 
 def calibrate(nominal: Robot, meas: Measurements, names: Sequence[str] | None = None,
               noise: NoiseModel | None = None, prior_overrides: dict | None = None,
               max_iterations: int = 100, tolerance: float = 1e-10,
-              progress: Callable[[int, int, float], None] | None = None) -> CalibrationResult:
+              progress: Callable[[int, int, float], None] | None = None,
+              use_tracker: bool = True, covariance_scale: str = 'none',
+              divergence_limit: float = 50.0) -> CalibrationResult:
     """
     Fit the parameters ``names`` of ``nominal`` to ``meas``.
 
@@ -369,7 +317,8 @@ def calibrate(nominal: Robot, meas: Measurements, names: Sequence[str] | None = 
     nominal : Robot
         The prior (nominal) robot; parameters not in ``names`` keep its values.
     meas : Measurements
-        Paired samples (tracker poses required).
+        Paired samples; non-finite values are dropped and counted
+        (:func:`cdpr_fk.calibration_data.drop_non_finite`).
     names : list of str or None
         Parameters to identify (default :func:`default_parameter_names`).
     noise : NoiseModel or None
@@ -382,46 +331,92 @@ def calibrate(nominal: Robot, meas: Measurements, names: Sequence[str] | None = 
         Relative cost decrease below which an iteration counts as converged.
     progress : callable or None
         ``progress(iteration, max_iterations, cost)`` after every iteration.
+    use_tracker : bool
+        False: ignore the tracker and self-calibrate from the other sensors.
+    covariance_scale : str
+        ``'none'``, or ``'chi2'``: scale the covariance by chi-square per dof.
+    divergence_limit : float
+        A parameter that moves more than this many prior std has diverged.
 
     Raises
     ------
     CalibrationError
-        No tracker poses, too few distinct poses, or no convergence.
+        No usable samples, too few distinct poses, a fit that cannot start,
+        cannot leave the nominal values, does not converge or diverges.
 
     """
     noise = noise or NoiseModel()
-    if len(meas) == 0 or not np.isfinite(meas.tracker_poses[:, :3]).any():
-        raise CalibrationError('no laser-tracker poses paired with encoder readings')
-    keep = np.isfinite(meas.tracker_poses[:, :3]).all(axis=1) & np.isfinite(meas.positions).all(1)
-    meas = meas.subset(np.flatnonzero(keep))
+    if covariance_scale not in ('none', 'chi2'):
+        raise CalibrationError(f'covariance_scale must be none or chi2, got {covariance_scale!r}')
+    notes = []
+    meas = _prepare(nominal, meas, use_tracker, notes, noise.tracker_angle_std)
     if names is None:
         names = default_parameter_names(nominal, meas.tensions is not None)
     pset = ParameterSet(nominal, names)
-    P = len(pset)
-    dof = 6 if meas.six_dof else 3
-    needed = math.ceil(P / dof) + 1
-    distinct = count_distinct_poses(meas.tracker_poses[:, :3], stop_at=needed)
-    if distinct < needed:
-        raise CalibrationError(
-            f'{distinct} distinct tracker poses (10 mm apart) are too few for {P} parameters '
-            f'with a {dof}-DOF tracker: at least {needed} are needed')
+    _check_data(nominal, meas, pset, notes)
     theta0 = pset.vector(nominal)
     prior_std = pset.prior_std(prior_overrides)
     prob = _Problem(pset, meas, noise, prior_std, theta0)
     theta = theta0.copy()
     X = initial_states(nominal, meas)
     cost = prob.cost(theta, X)
+    if not np.isfinite(cost):
+        raise CalibrationError('the fit cannot start from the nominal robot: '
+                               + prob.non_finite(theta, X))
     cost0 = cost
     X, cost = prob.refine_states(theta, X, cost, steps=10)   # best states of the nominal robot
+    theta, X, cost, iteration, accepted, predicted = _levenberg_marquardt(
+        prob, theta, X, cost, max_iterations, tolerance, progress, cost0)
+    if accepted == 0 and predicted > max(1e-6 * cost, 1.0):
+        raise CalibrationError(
+            f'the fit cannot leave the nominal values: no step lowers the cost {cost:.6g} '
+            f'although the linearized model predicts a decrease of {predicted:.3g} '
+            '(data inconsistent with the model)')
+    _check_divergence(pset, theta, theta0, prior_std, X, divergence_limit)
+    r, rp, A, B = prob.evaluate(theta, X)
+    Hxx, Hxt, Htt, gx, gt = prob.normal_blocks(r, rp, A, B)
+    S = prob.reduced(Hxx, Hxt, Htt, gx, gt, 0.0)[0]
+    cov = np.linalg.inv(0.5 * (S + S.T))
+    result = CalibrationResult(
+        robot=dataclasses.replace(pset.robot(theta), source='<calibrated>'), names=list(names),
+        nominal=theta0, fitted=theta, std=np.zeros(len(theta)), prior_std=prior_std,
+        covariance=cov, poses=X[:, :6].copy(), tensions=X[:, 6:].copy(), iterations=iteration,
+        cost_initial=cost0, cost_final=cost,
+        unidentifiable=unidentifiable_combinations(S, prior_std, names),
+        samples=len(meas), tracker_weights=None if prob.tracker is None
+        else prob.tracker.weights.copy(), residual_count=prob.used_rows(),
+        unknown_count=prob.unknowns(), dropped=dict(meas.dropped), notes=notes,
+        measurements=meas)
+    if covariance_scale == 'chi2':
+        result.covariance_scale = result.chi_square_per_dof
+        result.covariance = cov * result.covariance_scale
+    result.std = np.sqrt(np.clip(np.diag(result.covariance), 0.0, None))
+    return result
+
+
+def _levenberg_marquardt(prob: _Problem, theta, X, cost, max_iterations, tolerance, progress,
+                         cost0):
+    """
+    LM iterations with Huber reweighting; returns (theta, X, cost, iterations, steps, predicted).
+
+    ``predicted``: the decrease of the cost that the first undamped Gauss-Newton
+    step promised (a fit that takes no step although this is large cannot leave
+    the nominal values). Raises CalibrationError when it does not converge.
+    """
     lam = 1e-3
-    iteration = 0
+    iteration = accepted = 0
+    predicted = 0.0
     converged = False
     for _reweight in range(6):
         inner_converged = False
         while iteration < max_iterations:
             iteration += 1
-            r, rp, A, Bm = prob.evaluate(theta, X)
-            Hxx, Hxt, Htt, gx, gt = prob.normal_blocks(r, rp, A, Bm)
+            r, rp, A, B = prob.evaluate(theta, X)
+            Hxx, Hxt, Htt, gx, gt = prob.normal_blocks(r, rp, A, B)
+            if iteration == 1:
+                S0, rhs0 = prob.reduced(Hxx, Hxt, Htt, gx, gt, 0.0)[:2]
+                with np.errstate(all='ignore'):
+                    predicted = float(rhs0 @ np.linalg.lstsq(S0, rhs0, rcond=None)[0])
             improved = False
             for _ in range(12):
                 S, rhs, Hinv, hg, Y = prob.reduced(Hxx, Hxt, Htt, gx, gt, lam)
@@ -441,156 +436,43 @@ def calibrate(nominal: Robot, meas: Measurements, names: Sequence[str] | None = 
             if not improved:
                 inner_converged = True   # no descent left at any damping: a minimum
                 break
+            accepted += 1
             prev_cost = cost
             theta, X, cost = theta + dtheta, X + dX, new_cost
             X, cost = prob.refine_states(theta, X, cost)
             decrease = (prev_cost - cost) / max(prev_cost, 1e-300)
             lam = max(lam / 10.0, 1e-12)
-            if decrease < tolerance or np.max(np.abs(dtheta) / prior_std) < 1e-7:
+            if decrease < tolerance or np.max(np.abs(dtheta) / prob.prior_std) < 1e-7:
                 inner_converged = True
                 break
         if not inner_converged:
             break
-        weights = prob.huber_weights(theta, X)
-        if np.max(np.abs(weights - prob.weights)) < 1e-3:
+        if prob.tracker is None:
             converged = True
             break
-        prob.weights = weights
+        weights = prob.tracker.huber_weights(X, prob.noise.huber)
+        if np.max(np.abs(weights - prob.tracker.weights)) < 1e-3:
+            converged = True
+            break
+        prob.tracker.weights = weights
         cost = prob.cost(theta, X)
     if not converged:
         raise CalibrationError(f'the fit did not converge in {max_iterations} iterations '
                                f'(cost {cost:.4g}, started at {cost0:.4g})')
-    r, rp, A, Bm = prob.evaluate(theta, X)
-    Hxx, Hxt, Htt, gx, gt = prob.normal_blocks(r, rp, A, Bm)
-    S = prob.reduced(Hxx, Hxt, Htt, gx, gt, 0.0)[0]
-    cov = np.linalg.inv(0.5 * (S + S.T))
-    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    robot = pset.robot(theta)
-    return CalibrationResult(
-        robot=dataclasses.replace(robot, source='<calibrated>'), names=list(names),
-        nominal=theta0, fitted=theta, std=std, prior_std=prior_std, covariance=cov,
-        poses=X[:, :6].copy(), tensions=X[:, 6:].copy(), iterations=iteration,
-        cost_initial=cost0, cost_final=cost,
-        unidentifiable=unidentifiable_combinations(S, prior_std, names),
-        samples=len(meas), tracker_weights=prob.weights.copy(), residual_count=r.size + P)
+    return theta, X, cost, iteration, accepted, predicted
 
 
-def unidentifiable_combinations(S: np.ndarray, prior_std: np.ndarray, names: Sequence[str],
-                                threshold: float = 1.0, top: int = 4) -> list[dict]:
-    """
-    Parameter combinations whose information comes mostly from the prior.
-
-    With the parameters scaled by their prior std, the reduced information
-    matrix is ``I + D``: D the data's share. Eigenvectors of ``D S D`` whose
-    eigenvalue is below ``1 + threshold`` carry at most ``threshold`` times the
-    prior's information. Each is named by its largest components.
-    """
-    Sn = S * prior_std[:, None] * prior_std[None, :]
-    values, vectors = np.linalg.eigh(0.5 * (Sn + Sn.T))
-    out = []
-    for value, vec in zip(values, vectors.T):
-        data_share = value - 1.0
-        if data_share >= threshold:
-            continue
-        order = np.argsort(-np.abs(vec))[:top]
-        comps = [{'parameter': names[j], 'weight': float(vec[j])} for j in order
-                 if abs(vec[j]) >= 0.2]
-        out.append({'data_information_over_prior': float(max(data_share, 0.0)),
-                    'posterior_std_over_prior_std': float(1.0 / math.sqrt(max(value, 1e-300))),
-                    'components': comps,
-                    'description': ' '.join(f'{c["weight"]:+.2f} {c["parameter"]}'
-                                            for c in comps)})
-    return out
-
-
-@dataclass
-class FKErrors:
-    """FK with one robot over a recording, against the tracker (and load cells)."""
-
-    poses: np.ndarray             # FK poses (N, 6), NaN where no solution
-    tensions: np.ndarray          # (N, m)
-    position_error: np.ndarray    # (N,) m, |p_fk - p_tracker|
-    orientation_error: np.ndarray  # (N, 3) rad, wrapped angle differences
-    tension_error: np.ndarray | None  # (N, m) N
-    failures: int
-
-    def summary(self) -> dict:
-        """Mean/rms/max in mm, deg, N (finite samples only)."""
-        def stats(v, rms=False):
-            v = np.abs(v[np.isfinite(v)])
-            if v.size == 0:
-                return None
-            out = {'mean': float(v.mean()), 'max': float(v.max())}
-            if rms:
-                out['rms'] = float(np.sqrt(np.mean(v * v)))
-            return out
-        ori = np.degrees(self.orientation_error)
-        return {
-            'samples': int(len(self.position_error)),
-            'fk_failures': int(self.failures),
-            'position_error_mm': stats(1e3 * self.position_error, rms=True),
-            'orientation_error_deg': {ax: stats(ori[:, j]) for j, ax in
-                                      enumerate(('roll', 'pitch', 'yaw'))},
-            'tension_error_N': (None if self.tension_error is None
-                                else stats(self.tension_error)),
-        }
-
-
-def fk_errors(robot: Robot, meas: Measurements, start_from_tracker: bool = True) -> FKErrors:
-    """
-    Run FK (warm-started Newton) with ``robot`` over ``meas``.
-
-    The first sample, and any after a failed solve, starts from the tracker pose
-    (as fk_node given ``initial_pose``), or with ``start_from_tracker=False``
-    from a cold start. A sample with no acceptable solution (e.g. a cable
-    that the robot model says is slack) is NaN and counted in ``failures``.
-    Compares to the tracker (positions; orientations if 6-DOF) and the load
-    cells. A sample whose solve fails is counted and the next one cold-started.
-    """
-    model = KinetostaticModel(robot)
-    solver = NewtonSolver(model)
-    n, m = len(meas), robot.num_cables
-    poses = np.full((n, 6), np.nan)
-    tensions = np.full((n, m), np.nan)
-    failures = 0
-    for k in range(n):
-        la = robot.undeformed_lengths_from_positions(meas.positions[k])
-        wrench = None if meas.wrenches is None else meas.wrenches[k]
-        result = None
-        if solver.initialized:
-            result = solver.solve(la, wrench)
-        tracked = start_from_tracker and np.isfinite(meas.tracker_poses[k, :3]).all()
-        if (result is None or not result.acceptable) and tracked:
-            start = np.nan_to_num(meas.tracker_poses[k])   # position-only: level start
-            result = solver.initialize(start, None, la, wrench)
-        elif result is None or not result.acceptable:
-            result = cold_start(model, la, wrench)
-            if result.acceptable:
-                solver.set_state((result.pose, result.tensions))
-        if result.acceptable:
-            poses[k], tensions[k] = result.pose, result.tensions
-        else:
-            failures += 1
-    pos = np.linalg.norm(poses[:, :3] - meas.tracker_poses[:, :3], axis=1)
-    ori = _wrap(poses[:, 3:] - meas.tracker_poses[:, 3:])
-    ten = None if meas.tensions is None else tensions - meas.tensions
-    return FKErrors(poses, tensions, pos, ori, ten, failures)
-
-
-def fit_residuals(result: CalibrationResult, meas: Measurements) -> dict:
-    """Tracker and load-cell residuals of the fitted per-sample states (mm, deg, N)."""
-    keep = np.isfinite(meas.tracker_poses[:, :3]).all(axis=1) & np.isfinite(meas.positions).all(1)
-    meas = meas.subset(np.flatnonzero(keep))
-    d = result.poses - meas.tracker_poses
-    out = {'tracker_position_mm': {
-        'rms': float(1e3 * np.sqrt(np.mean(np.sum(d[:, :3] ** 2, axis=1)))),
-        'max': float(1e3 * np.max(np.linalg.norm(d[:, :3], axis=1)))}}
-    if meas.six_dof:
-        a = np.degrees(_wrap(d[:, 3:]))
-        out['tracker_orientation_deg'] = {'rms': float(np.sqrt(np.mean(a * a))),
-                                          'max': float(np.max(np.abs(a)))}
-    if meas.tensions is not None:
-        t = result.tensions - meas.tensions
-        out['load_cells_N'] = {'rms': float(np.sqrt(np.mean(t * t))),
-                               'max': float(np.max(np.abs(t)))}
-    return out
+def _check_divergence(pset: ParameterSet, theta, theta0, prior_std, X, limit: float):
+    """Raise CalibrationError if a parameter ran away or the fitted states lost taut cables."""
+    z = np.abs(theta - theta0) / prior_std
+    j = int(np.argmax(z))
+    if not np.isfinite(theta).all() or z[j] > limit:
+        raise CalibrationError(
+            f'the fit diverged: {pset.names[j]} moved {z[j]:.3g} prior std from its nominal '
+            f'value ({theta0[j]:.6g} -> {theta[j]:.6g}); the data do not fit this robot '
+            '(wrong frame, cable order or units?)')
+    m = pset.reference.num_cables
+    slack = (X[:, 6:6 + m] <= 0.0).any(axis=1)
+    if slack.any():
+        raise CalibrationError(f'the fit diverged: the fitted states have a slack cable '
+                               f'(tension <= 0) at {int(slack.sum())} of {len(X)} samples')

@@ -9,7 +9,15 @@ parameters to a flat vector ``theta`` (P,) and back. Names:
 * ``cables.<cable>.length_offset`` (m), ``cables.<cable>.length_per_unit`` (m per unit),
 * ``platform.center_of_mass.{x,y,z}`` (m, platform frame), ``platform.mass`` (kg),
 * ``cable_properties.stiffness_factor`` (1): every cable's elastic modulus is the
-  reference robot's times this factor.
+  reference robot's times this factor;
+* ``cables.<cable>.pulley_radius`` (m) and ``cables.<cable>.pulley_axis.{e1,e2}`` (1, about
+  rad): the swivel axis is ``w = a e1 + b e2 + sqrt(1 - a^2 - b^2) w_ref`` with
+  ``e1, e2`` the reference robot's swivel frame (:attr:`KinetostaticModel.pulley_e1`,
+  ``pulley_e2``) and ``w_ref`` its axis: two degrees of freedom of a unit axis, 0 at the
+  reference (cables with a pulley only);
+* ``cables.<cable>.load_cell_gain`` (1), ``cables.<cable>.load_cell_offset`` (N): the
+  load-cell model ``reading = gain t + offset`` (they do not enter the model residuals);
+* ``imu.orientation.{roll,pitch,yaw}`` (rad): the IMU mount (robot file ``imu``).
 
 :func:`model_terms` evaluates, for N samples at once, the m+6 equilibrium
 residuals of :mod:`cdpr_fk.kinetostatics` in physical units
@@ -19,23 +27,30 @@ with respect to ``theta`` (analytic, below). :func:`residual_parameter_jacobian`
 gives the same derivative for the model's own normalized residuals
 (:meth:`KinetostaticModel.residuals`), one sample.
 
-The analytic parameter derivatives are those of the straight-cable model
-(no pulley): with ``v_i = p + R b_i - a_i``, ``L_i = |v_i|``, ``u_i = v_i / L_i``,
+The analytic parameter derivatives, straight cable: with ``v_i = p + R b_i - a_i``,
+``L_i = |v_i|``, ``u_i = v_i / L_i``,
 ``P_i = (I - u_i u_i^T) / L_i`` and ``s_i = 1 + t_i / (k E A_i)``:
 ``d e_len_i / d a_i = u_i / s_i``, ``d e_len_i / d b_i = -u_i^T R / s_i``,
 ``d e_f / d a_i = t_i P_i``, ``d e_f / d b_i = -t_i P_i R``,
 ``d e_tau / d a_i = t_i [R b_i]x P_i``,
 ``d e_tau / d b_i = t_i ([u_i]x R - [R b_i]x P_i R)``; offsets and gains enter
 ``l_hat = o + g q`` linearly; mass and centre of mass enter the gravity wrench.
+With a swivel pulley (:func:`cdpr_fk.kinetostatics._pulley_core`: length
+``L = rho beta + lf``, u_i from the leave point C_i) the same forms hold with
+``P_i = (I - u u^T - kappa n n^T) / lf`` (n the pulley plane's normal, kappa the
+swivel rate, lf the free length; the kernel's own du/dB), and the radius and
+axis enter through :func:`_pulley_parameter_terms`.
 """
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Sequence
 
 from numba import njit
 import numpy as np
 
+from .cable_derivatives import CableTerms, skew
 from .kinetostatics import evaluate_kernel, KinetostaticModel
 from .robot import Robot
 
@@ -51,12 +66,34 @@ DEFAULT_PRIOR_STD = {
     'center_of_mass': 0.010,     # m
     'mass': 0.02,                # relative (2 %)
     'stiffness_factor': 0.20,    # factor (20 %)
+    'pulley_radius': 0.002,      # m
+    'pulley_axis': 0.02,         # rad (tilt of the swivel axis)
+    'load_cell_gain': 0.05,      # relative (5 %)
+    'load_cell_offset': 2.0,     # N
+    'imu_orientation': 0.05,     # rad
 }
+
+#: Kinds whose prior std is relative to the nominal value.
+RELATIVE_KINDS = ('length_per_unit', 'mass', 'load_cell_gain')
 
 #: Parameter kinds identified by default (mass only when load cells are present).
 DEFAULT_KINDS = ('exit_point', 'anchor_point', 'length_offset', 'length_per_unit',
                  'center_of_mass', 'stiffness_factor')
+#: Kinds of a robot with swivel pulleys (in the default set for such a robot).
+PULLEY_KINDS = ('pulley_radius', 'pulley_axis')
+#: Kinds of the robot's extra sensors (they enter those sensors' residuals only).
+SENSOR_KINDS = ('load_cell_gain', 'load_cell_offset', 'imu_orientation')
+#: The geometric and static kinds of every robot (what ``cdpr_sim --perturb-seed`` perturbs).
 ALL_KINDS = DEFAULT_KINDS + ('mass',)
+#: Every known kind.
+KNOWN_KINDS = ALL_KINDS + PULLEY_KINDS + SENSOR_KINDS
+#: Per-cable kinds, in their order within a cable.
+_CABLE_KINDS = ('exit_point', 'anchor_point', 'length_offset', 'length_per_unit',
+                'pulley_radius', 'pulley_axis', 'load_cell_gain', 'load_cell_offset')
+_SCALAR_CABLE_KINDS = ('length_offset', 'length_per_unit', 'pulley_radius', 'load_cell_gain',
+                       'load_cell_offset')
+AXIS_COORDINATES = ('e1', 'e2')
+IMU_ANGLES = ('roll', 'pitch', 'yaw')
 
 
 class ParameterError(ValueError):
@@ -67,20 +104,27 @@ def parameter_names(robot: Robot, kinds: Sequence[str] = DEFAULT_KINDS) -> list[
     """
     Names of every parameter of the given kinds, in the canonical order.
 
-    Per cable (exit_point, anchor_point, length_offset, length_per_unit), then
-    the platform (center_of_mass, mass), then the stiffness factor.
+    Per cable (exit_point, anchor_point, length_offset, length_per_unit,
+    pulley_radius and pulley_axis where the cable has a pulley,
+    load_cell_gain, load_cell_offset), then the platform (center_of_mass,
+    mass), the stiffness factor, the IMU mount (if the robot has an ``imu``).
     """
-    unknown = [k for k in kinds if k not in ALL_KINDS]
+    unknown = [k for k in kinds if k not in KNOWN_KINDS]
     if unknown:
         raise ParameterError(f'unknown parameter kind {unknown[0]!r} '
-                             f'(known: {", ".join(ALL_KINDS)})')
+                             f'(known: {", ".join(KNOWN_KINDS)})')
+    if 'imu_orientation' in kinds and robot.imu is None:
+        raise ParameterError('parameter kind imu_orientation: the robot file has no imu')
     names = []
-    for cable in robot.cable_names:
-        for kind in ('exit_point', 'anchor_point'):
-            if kind in kinds:
+    for i, cable in enumerate(robot.cable_names):
+        for kind in _CABLE_KINDS:
+            if kind not in kinds or (kind in PULLEY_KINDS and robot.pulley_radius[i] <= 0):
+                continue
+            if kind in ('exit_point', 'anchor_point'):
                 names += [f'cables.{cable}.{kind}.{a}' for a in AXES]
-        for kind in ('length_offset', 'length_per_unit'):
-            if kind in kinds:
+            elif kind == 'pulley_axis':
+                names += [f'cables.{cable}.{kind}.{a}' for a in AXIS_COORDINATES]
+            else:
                 names.append(f'cables.{cable}.{kind}')
     if 'center_of_mass' in kinds:
         names += [f'platform.center_of_mass.{a}' for a in AXES]
@@ -88,6 +132,8 @@ def parameter_names(robot: Robot, kinds: Sequence[str] = DEFAULT_KINDS) -> list[
         names.append('platform.mass')
     if 'stiffness_factor' in kinds:
         names.append('cable_properties.stiffness_factor')
+    if 'imu_orientation' in kinds:
+        names += [f'imu.orientation.{a}' for a in IMU_ANGLES]
     return names
 
 
@@ -99,10 +145,18 @@ def _parse(robot: Robot, name: str) -> tuple[str, int, int]:
             raise ParameterError(f'parameter {name!r}: no cable {parts[1]!r} '
                                  f'(cables: {", ".join(robot.cable_names)})')
         i = robot.cable_names.index(parts[1])
+        if parts[2] in PULLEY_KINDS and robot.pulley_radius[i] <= 0:
+            raise ParameterError(f'parameter {name!r}: cable {parts[1]!r} has no pulley')
         if len(parts) == 4 and parts[2] in ('exit_point', 'anchor_point') and parts[3] in AXES:
             return parts[2], i, AXES.index(parts[3])
-        if len(parts) == 3 and parts[2] in ('length_offset', 'length_per_unit'):
+        if len(parts) == 4 and parts[2] == 'pulley_axis' and parts[3] in AXIS_COORDINATES:
+            return parts[2], i, AXIS_COORDINATES.index(parts[3])
+        if len(parts) == 3 and parts[2] in _SCALAR_CABLE_KINDS:
             return parts[2], i, -1
+    elif len(parts) == 3 and parts[:2] == ['imu', 'orientation'] and parts[2] in IMU_ANGLES:
+        if robot.imu is None:
+            raise ParameterError(f'parameter {name!r}: the robot file has no imu')
+        return 'imu_orientation', -1, IMU_ANGLES.index(parts[2])
     elif name == 'platform.mass':
         return 'mass', -1, -1
     elif len(parts) == 3 and parts[:2] == ['platform', 'center_of_mass'] and parts[2] in AXES:
@@ -134,6 +188,10 @@ class ParameterSet:
             raise ParameterError(f'parameter {dup!r} given twice')
         self.parsed = [_parse(reference, n) for n in self.names]
         self.kinds = [p[0] for p in self.parsed]
+        # the swivel frames of the reference axes: the chart of pulley_axis
+        model = KinetostaticModel(reference)
+        self.axis_reference = np.asarray(reference.pulley_axis, dtype=float)
+        self.axis_frame = np.stack([model.pulley_e1, model.pulley_e2], axis=1)   # (m, 2, 3)
 
     def __len__(self) -> int:
         return len(self.names)
@@ -154,9 +212,25 @@ class ParameterSet:
                 out[j] = robot.center_of_mass[ax]
             elif kind == 'mass':
                 out[j] = robot.mass
-            else:
+            elif kind == 'stiffness_factor':
                 out[j] = float(np.mean(robot.elastic_modulus / self.reference.elastic_modulus))
+            elif kind == 'pulley_axis':
+                out[j] = float(robot.pulley_axis[i] @ self.axis_frame[i, ax])
+            elif kind == 'imu_orientation':
+                out[j] = robot.imu.orientation[ax]
+            else:                         # pulley_radius, load_cell_gain, load_cell_offset
+                out[j] = getattr(robot, kind)[i]
         return out
+
+    def axis(self, i: int, a: float, b: float) -> np.ndarray:
+        """Return the unit swivel axis of cable i at chart coordinates (a, b), base frame (3,)."""
+        c = math.sqrt(max(1.0 - a * a - b * b, 0.0))
+        return a * self.axis_frame[i, 0] + b * self.axis_frame[i, 1] + c * self.axis_reference[i]
+
+    def axis_derivatives(self, i: int, a: float, b: float) -> np.ndarray:
+        """D axis / d (a, b) of cable i, (2, 3)."""
+        c = math.sqrt(max(1.0 - a * a - b * b, 1e-300))
+        return self.axis_frame[i] - np.array([a, b])[:, None] / c * self.axis_reference[i]
 
     def robot(self, theta: np.ndarray, base: Robot | None = None) -> Robot:
         """Return a new Robot: ``base`` (or the reference) with theta (P,), arrays read-only."""
@@ -168,6 +242,10 @@ class ParameterSet:
         com = np.array(base.center_of_mass, dtype=float)
         modulus = np.array(base.elastic_modulus, dtype=float)
         mass = base.mass
+        arrays = {k: np.array(getattr(base, k), dtype=float) for k in (
+            'pulley_radius', 'pulley_axis', 'load_cell_gain', 'load_cell_offset')}
+        chart = {}
+        imu_angles = None if base.imu is None else np.array(base.imu.orientation, dtype=float)
         for value, (kind, i, ax) in zip(np.asarray(theta, dtype=float), self.parsed):
             if kind == 'exit_point':
                 exits[i, ax] = value
@@ -181,13 +259,27 @@ class ParameterSet:
                 com[ax] = value
             elif kind == 'mass':
                 mass = float(value)
-            else:
+            elif kind == 'stiffness_factor':
                 modulus = self.reference.elastic_modulus * float(value)
-        for a in (exits, anchors, offset, gain, com, modulus):
+            elif kind == 'pulley_axis':
+                chart.setdefault(i, [float(arrays['pulley_axis'][i] @ self.axis_frame[i, k])
+                                     for k in range(2)])[ax] = value
+            elif kind == 'imu_orientation':
+                imu_angles[ax] = value
+            else:
+                arrays[kind][i] = value
+        for i, (a, b) in chart.items():
+            arrays['pulley_axis'][i] = self.axis(i, a, b)
+        for a in (exits, anchors, offset, gain, com, modulus, *arrays.values()):
             a.setflags(write=False)
+        imu = base.imu
+        if imu_angles is not None:
+            imu_angles.setflags(write=False)
+            imu = dataclasses.replace(base.imu, orientation=imu_angles)
         return dataclasses.replace(base, exit_points=exits, anchor_points=anchors,
                                    length_offset=offset, length_per_unit=gain,
-                                   center_of_mass=com, elastic_modulus=modulus, mass=mass)
+                                   center_of_mass=com, elastic_modulus=modulus, mass=mass,
+                                   imu=imu, **arrays)
 
     def prior_std(self, overrides: dict | None = None) -> np.ndarray:
         """
@@ -204,8 +296,7 @@ class ParameterSet:
         nominal = self.vector(self.reference)
         std = np.empty(len(self.names))
         for j, kind in enumerate(self.kinds):
-            std[j] = table[kind] * (abs(nominal[j]) if kind in ('length_per_unit', 'mass')
-                                    else 1.0)
+            std[j] = table[kind] * (abs(nominal[j]) if kind in RELATIVE_KINDS else 1.0)
         return std
 
 
@@ -215,15 +306,6 @@ def _batch_kernel(poses, tensions, lengths_hat, wrenches_n, use_com, params, res
     for k in range(poses.shape[0]):
         evaluate_kernel(poses[k], tensions[k], lengths_hat[k], wrenches_n[k], use_com, params,
                         True, res[k], J[k])
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    """[v]x for v (..., 3) -> (..., 3, 3)."""
-    out = np.zeros(v.shape + (3,))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
-    return out
 
 
 def rotation_matrices(angles: np.ndarray) -> np.ndarray:
@@ -238,12 +320,7 @@ def rotation_matrices(angles: np.ndarray) -> np.ndarray:
 
 
 def has_pulleys(robot: Robot) -> bool:
-    """
-    Tell whether the robot has swivel pulleys (:attr:`Robot.has_pulleys`).
-
-    The analytic geometry derivatives below are those of the straight cable,
-    so with pulleys :func:`model_terms` differentiates numerically.
-    """
+    """Tell whether the robot has swivel pulleys (:attr:`Robot.has_pulleys`)."""
     return robot.has_pulleys
 
 
@@ -266,7 +343,7 @@ def _finite_difference_parameters(pset, robot, poses, tensions, positions, wrenc
 
 
 def model_terms(pset: ParameterSet, robot: Robot, poses, tensions, positions, wrenches=None,
-                want_parameters: bool = True, finite_differences: bool | None = None):
+                want_parameters: bool = True, finite_differences: bool = False):
     """
     Physical equilibrium residuals and their Jacobians for N samples.
 
@@ -287,9 +364,9 @@ def model_terms(pset: ParameterSet, robot: Robot, poses, tensions, positions, wr
         its centre of mass (then mass and centre of mass enter the residuals).
     want_parameters : bool
         Also compute the parameter Jacobian.
-    finite_differences : bool or None
+    finite_differences : bool
         Parameter Jacobian by central differences of the compiled kernel instead of the
-        analytic straight-cable formulas; None: only for a robot with pulleys.
+        analytic formulas (a check).
 
     Returns
     -------
@@ -325,25 +402,30 @@ def model_terms(pset: ParameterSet, robot: Robot, poses, tensions, positions, wr
     Jx = J * row_scale[None, :, None]
     if not want_parameters:
         return e, Jx, None
-    if finite_differences is None:
-        finite_differences = has_pulleys(robot)
     if finite_differences:
         return e, Jx, _finite_difference_parameters(pset, robot, poses, tensions, positions,
                                                     wrenches)
     Jp = np.zeros((n, m + 6, len(pset)))
     R = rotation_matrices(poses[:, 3:6])
     rb = np.einsum('nkj,ij->nik', R, robot.anchor_points)              # (N, m, 3)
-    v = poses[:, None, :3] + rb - robot.exit_points[None]
-    length = np.linalg.norm(v, axis=2)                                  # (N, m)
-    u = v / length[..., None]
+    cables = CableTerms(model, poses[:, None, :3] + rb - robot.exit_points[None])
+    u, length = cables.u, cables.length
     ea = robot.axial_stiffness
     strain = tensions / ea[None]                                        # t / (k E A)
     stretch = 1.0 + strain
-    proj = (np.eye(3)[None, None] - u[..., :, None] * u[..., None, :]) / length[..., None, None]
-    tp = tensions[..., None, None] * proj                               # t_i P_i (N, m, 3, 3)
-    skew_rb = _skew(rb)
+    tp = tensions[..., None, None] * cables.proj                        # t_i du_i/dB_i
+    skew_rb = skew(rb)
     kappa = float(np.mean(robot.elastic_modulus / pset.reference.elastic_modulus))
     weight_dir = np.array([0.0, 0.0, -robot.gravity])
+    pulley_col = {int(i): c for c, i in enumerate(cables.rows)}
+    pulley_cache = {}
+
+    def cable_change(col, i, dL, du):
+        # a change dL of cable i's length and du of its direction, at fixed B_i
+        col[:, i] = -dL / stretch[:, i]
+        col[:, m:m + 3] = -tensions[:, i, None] * du
+        col[:, m + 3:] = -tensions[:, i, None] * np.cross(rb[:, i], du)
+
     for j, (kind, i, ax) in enumerate(pset.parsed):
         col = Jp[:, :, j]
         if kind == 'exit_point':
@@ -357,6 +439,15 @@ def model_terms(pset: ParameterSet, robot: Robot, poses, tensions, positions, wr
             col[:, m:m + 3] = -dfa
             col[:, m + 3:] = (tensions[:, i, None] * np.cross(u[:, i], r_col)
                               - np.einsum('nab,nb->na', skew_rb[:, i], dfa))
+        elif kind in PULLEY_KINDS:
+            if i not in pulley_cache:
+                pulley_cache[i] = cables.pulley_terms(pulley_col[i])
+            dL_drho, du_drho, dL_dw, du_dw = pulley_cache[i]
+            if kind == 'pulley_radius':
+                cable_change(col, i, dL_drho, du_drho)
+            else:
+                dw = _axis_direction(pset, robot, i, ax)
+                cable_change(col, i, dL_dw @ dw, du_dw @ dw)
         elif kind == 'length_offset':
             col[:, i] = 1.0
         elif kind == 'length_per_unit':
@@ -371,6 +462,14 @@ def model_terms(pset: ParameterSet, robot: Robot, poses, tensions, positions, wr
             force = weight_dir * robot.mass
             col[:, m + 3:] = np.cross(R[:, :, ax], force)               # d (R c) x f / d c_ax
     return e, Jx, Jp
+
+
+def _axis_direction(pset: ParameterSet, robot: Robot, i: int, ax: int) -> np.ndarray:
+    """D w_i / d (chart coordinate ax) of cable i's swivel axis at ``robot``'s axis, (3,)."""
+    frame = pset.axis_frame[i]
+    w = np.asarray(robot.pulley_axis[i], dtype=float)
+    a, b = float(w @ frame[0]), float(w @ frame[1])
+    return pset.axis_derivatives(i, a, b)[ax]
 
 
 def residual_parameter_jacobian(model: KinetostaticModel, names: Sequence[str], pose, tensions,

@@ -7,7 +7,7 @@ from cdpr_fk.calibration import (_Problem, average_holds, calibrate, Calibration
                                  default_parameter_names, fk_errors, Measurements, NoiseModel)
 from cdpr_fk.kinetostatics import KinetostaticModel
 from cdpr_fk.nodes.sim_recording import DEFAULT_TOLERANCES, perturbed_robot
-from cdpr_fk.parameters import ParameterSet
+from cdpr_fk.parameters import parameter_names, ParameterSet
 from cdpr_fk.robot import load_robot, packaged_robot_path
 
 TRACKER_STD = 10e-6          # m, per axis (the sim's Leica-like noise)
@@ -119,20 +119,19 @@ def test_schur_step_equals_the_dense_normal_equations(nominal, true_robot):
     from cdpr_fk.calibration import initial_states
     X = initial_states(nominal, meas)
     theta = pset.vector(nominal) + 1e-4
-    r, rp, A, Bm = prob.evaluate(theta, X)
-    Hxx, Hxt, Htt, gx, gt = prob.normal_blocks(r, rp, A, Bm)
+    r, rp, A, B = prob.evaluate(theta, X)
+    Hxx, Hxt, Htt, gx, gt = prob.normal_blocks(r, rp, A, B)
     S, rhs, _, hg, Y = prob.reduced(Hxx, Hxt, Htt, gx, gt, 0.0)
     dtheta = -np.linalg.solve(S, rhs)
     dX = -(hg + np.einsum('nij,j->ni', Y, dtheta))
     # the full sparse Jacobian written out densely
     n, nr, nx = A.shape
     P = len(names)
-    m = nominal.num_cables
     J = np.zeros((n * nr + P, n * nx + P))
     res = np.concatenate([r.ravel(), rp])
     for k in range(n):
         J[k * nr:(k + 1) * nr, k * nx:(k + 1) * nx] = A[k]
-        J[k * nr:k * nr + m + 6, n * nx:] = Bm[k]
+        J[k * nr:(k + 1) * nr, n * nx:] = B[k]
     J[n * nr:, n * nx:] = np.diag(1.0 / prob.prior_std)
     step = np.linalg.lstsq(J, -res, rcond=None)[0]
     # (normal equations vs QR: agreement to the conditioning, far below any real error)
@@ -201,8 +200,105 @@ def test_static_holds_are_averaged():
     positions = positions + rng.normal(0, 1e-6, positions.shape)
     poses = np.zeros((len(positions), 6))
     poses[:, 0] = np.arange(len(positions))
-    avg = average_holds(Measurements(positions, poses), np.full(2, 1e-5), min_samples=5)
+    avg, info = average_holds(Measurements(positions, poses), np.full(2, 1e-5), min_samples=5)
     assert len(avg) == 2                              # the 3-sample hold is too short
     np.testing.assert_allclose(avg.positions, levels[:2], atol=1e-6)
     np.testing.assert_allclose(avg.counts, [10, 8])
     np.testing.assert_allclose(avg.tracker_poses[:, 0], [4.5, 16.5])
+
+
+def test_chi_square_per_dof_counts_the_states_as_unknowns(fitted):
+    # a fit whose noise model is the data's: chi-square per degree of freedom ~ 1
+    # (residuals minus unknowns; the per-sample states absorb the m+6 model rows: dof =
+    # 30 samples x (6 tracker + 4 load-cell rows)); dividing by all residuals gave 0.44
+    _, result = fitted
+    assert result.degrees_of_freedom == 30 * (6 + 4)
+    assert 0.75 < result.chi_square_per_dof < 1.3, result.chi_square_per_dof
+
+
+def test_a_nan_wrench_sample_is_dropped_not_the_whole_fit(nominal, true_robot):
+    model = KinetostaticModel(true_robot)
+    path = _random_poses(model, 30, seed=1)
+    meas = _measure(true_robot, path, seed=2)
+    meas.wrenches = np.array([model.gravity_wrench(p) for p in path.poses])
+    meas.wrenches[7, 2] = np.nan
+    names = default_parameter_names(nominal, False)          # the wrench is given: no mass
+    result = calibrate(nominal, meas, names, noise=NOISE)
+    assert result.dropped == {'wrench': 1} and result.samples == 29
+    pset = ParameterSet(nominal, names)
+    truth = pset.vector(true_robot)
+    # fitted, not returned as nominal "converged" (what one NaN did before)
+    assert np.abs(result.fitted - truth).max() < 0.1 * np.abs(result.nominal - truth).max()
+
+
+def test_identity_quaternions_of_a_position_only_tracker(nominal, true_robot):
+    # a position-only tracker that sends identity quaternions while the platform turns
+    # (yaw +-0.04 rad here) is taken as position-only, and says so
+    model = KinetostaticModel(true_robot)
+    meas = _measure(true_robot, _random_poses(model, 30, seed=1), seed=2)
+    meas.tracker_poses[:, 3:] = 0.0
+    result = calibrate(nominal, meas, noise=NOISE)
+    assert any('identity' in n and 'position-only' in n for n in result.notes), result.notes
+    assert not result.measurements.six_dof
+    held = _measure(true_robot, _random_poses(model, 10, seed=9), seed=10)
+    assert fk_errors(result.robot, held).summary()['position_error_mm']['mean'] < 0.1
+
+
+def test_covariance_scaled_by_chi_square_on_request(nominal, true_robot):
+    model = KinetostaticModel(true_robot)
+    meas = _measure(true_robot, _random_poses(model, 30, seed=1), seed=2)
+    # the tracker is 3x noisier than the noise model says: chi-square per dof >> 1
+    rng = np.random.default_rng(5)
+    meas.tracker_poses[:, :3] += rng.normal(0, 3 * TRACKER_STD, (len(meas), 3))
+    plain = calibrate(nominal, meas, noise=NOISE)
+    scaled = calibrate(nominal, meas, noise=NOISE, covariance_scale='chi2')
+    assert plain.chi_square_per_dof > 2.0 and plain.covariance_scale == 1.0
+    assert scaled.covariance_scale == pytest.approx(plain.chi_square_per_dof)
+    np.testing.assert_allclose(scaled.std, plain.std * np.sqrt(plain.chi_square_per_dof),
+                               rtol=1e-9)
+
+
+def test_a_fit_that_diverges_or_cannot_move_is_an_error(nominal, true_robot, monkeypatch):
+    model = KinetostaticModel(true_robot)
+    meas = _measure(true_robot, _random_poses(model, 30, seed=1), seed=2)
+    moved = Measurements(meas.positions, meas.tracker_poses + [1.0, 0, 0, 0, 0, 0],
+                         meas.tensions)          # a tracker in another frame, 1 m away
+    with pytest.raises(CalibrationError, match='diverged: cables.* moved .* prior std'):
+        calibrate(nominal, moved, noise=NOISE)
+    # data that make every step non-finite: the fit cannot leave the nominal values
+    import cdpr_fk.calibration as cal
+    real_cost = cal._Problem.cost
+
+    def cost(self, theta, X):
+        return real_cost(self, theta, X) if np.array_equal(theta, self.theta0) else np.nan
+    monkeypatch.setattr(cal._Problem, 'cost', cost)
+    with pytest.raises(CalibrationError, match='cannot leave the nominal values'):
+        calibrate(nominal, meas, noise=NOISE)
+
+
+def test_pulley_radius_and_axis_are_identified_where_the_data_allow():
+    # the swivel-pulley robot, its true pulleys off by ~1 mm in radius and ~0.01 rad in axis
+    nominal = load_robot(packaged_robot_path('craft_like_4c_pulley'))
+    true = perturbed_robot(nominal, DEFAULT_TOLERANCES, seed=3)
+    pulleys = ParameterSet(true, parameter_names(true, ['pulley_radius', 'pulley_axis']))
+    rng = np.random.default_rng(4)
+    theta = pulleys.vector(true) + rng.normal(size=len(pulleys)) * np.where(
+        np.array(pulleys.kinds) == 'pulley_radius', 1e-3, 1e-2)
+    true = pulleys.robot(theta)
+    model = KinetostaticModel(true)
+    result = calibrate(nominal, _measure(true, _random_poses(model, 40, seed=1), seed=2),
+                       noise=NOISE)
+    assert sum(k in ('pulley_radius', 'pulley_axis') for k in ParameterSet(
+        nominal, result.names).kinds) == 12              # in the default set of a pulley robot
+    z = (result.fitted - ParameterSet(nominal, result.names).vector(true)) / result.std
+    assert np.all(np.abs(z) < 4.5), dict(zip(result.names, z.round(2)))
+    radius = [j for j, n in enumerate(result.names) if n.endswith('pulley_radius')]
+    assert np.all(result.std[radius] < 0.7 * result.prior_std[radius])   # the data see them
+    # the axes' tilts trade with the exit points: reported as weak combinations
+    weak = [c['parameter'] for u in result.unidentifiable for c in u['components']]
+    assert weak and all('pulley_axis' in w for w in weak), result.unidentifiable
+    path = sim.simulate_path(model, sim.densify(sim.spiral_path(model, n=30), 20.0, 0.2))
+    truth = Measurements(true.positions_from_undeformed_lengths(path.undeformed_lengths),
+                         path.poses, path.tensions)
+    after = fk_errors(result.robot, truth).summary()
+    assert after['position_error_mm']['max'] < 0.05 and after['fk_failures'] == 0

@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 
 from cdpr_fk.kinetostatics import KinetostaticModel
-from cdpr_fk.parameters import (ALL_KINDS, has_pulleys, model_terms, parameter_names,
-                                ParameterError,
-                                ParameterSet, residual_parameter_jacobian)
+from cdpr_fk.parameters import (ALL_KINDS, has_pulleys, KNOWN_KINDS, model_terms,
+                                parameter_names, ParameterError, ParameterSet, PULLEY_KINDS,
+                                residual_parameter_jacobian)
 from cdpr_fk.robot import load_robot, packaged_robot_path
 
 
@@ -120,3 +120,44 @@ def test_finite_difference_fallback_agrees_with_the_analytic_jacobian(robot):
                           finite_differences=True)[2]
     np.testing.assert_allclose(numeric, analytic, rtol=1e-5, atol=1e-6)
     assert not has_pulleys(robot)
+
+
+@pytest.mark.parametrize('name', ['craft_like_4c_pulley', 'mixed_pulley_4c'])
+def test_pulley_robot_parameter_jacobian_is_analytic_and_matches_differences(name):
+    # every kind of a robot with swivel pulleys, radius and axis included, the axes moved off
+    # the chart's origin; the reference is central differences of the compiled kernel
+    base = load_robot(packaged_robot_path(name))
+    kinds = [k for k in KNOWN_KINDS if k != 'imu_orientation']
+    pset = ParameterSet(base, parameter_names(base, kinds))
+    assert sum(k == 'pulley_radius' for k in pset.kinds) == int((base.pulley_radius > 0).sum())
+    theta = pset.vector(base)
+    for j, kind in enumerate(pset.kinds):
+        if kind == 'pulley_axis':
+            theta[j] = 0.03 * (j % 3 - 1)
+    robot = pset.robot(theta)
+    np.testing.assert_allclose(np.linalg.norm(robot.pulley_axis, axis=1), 1.0)
+    pose, tensions, positions = _sample(robot)
+    analytic = model_terms(pset, robot, pose[None], tensions[None], positions[None])[2]
+    numeric = model_terms(pset, robot, pose[None], tensions[None], positions[None],
+                          finite_differences=True)[2]
+    assert np.abs(analytic[0, :, [j for j, k in enumerate(pset.kinds)
+                                  if k in PULLEY_KINDS]]).max() > 1e-3   # they do enter
+    for j, pname in enumerate(pset.names):
+        np.testing.assert_allclose(analytic[0, :, j], numeric[0, :, j], rtol=1e-5,
+                                   atol=1e-7 * max(1.0, np.abs(numeric[0, :, j]).max()),
+                                   err_msg=pname)
+
+
+def test_new_kinds_round_trip_and_name_what_is_missing():
+    base = load_robot(packaged_robot_path('mixed_pulley_4c'))
+    pset = ParameterSet(base, parameter_names(base, ['pulley_radius', 'pulley_axis',
+                                                     'load_cell_gain', 'load_cell_offset']))
+    assert 'cables.cable_4.pulley_radius' not in pset.names      # cable_4 runs straight
+    theta = pset.vector(base) + 1e-3 * (1 + np.arange(len(pset)))
+    again = pset.robot(theta)
+    np.testing.assert_allclose(pset.vector(again), theta, rtol=0, atol=1e-14)
+    assert not again.load_cell_gain.flags.writeable
+    with pytest.raises(ParameterError, match='cable_4.*has no pulley'):
+        ParameterSet(base, ['cables.cable_4.pulley_radius'])
+    with pytest.raises(ParameterError, match='no imu'):
+        parameter_names(base, ['imu_orientation'])

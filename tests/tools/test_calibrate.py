@@ -8,29 +8,11 @@ import numpy as np
 import pytest
 import yaml
 
-from cdpr_fk.nodes.sim_recording import generate, NoiseSettings
+from cdpr_fk.nodes.sim_recording import generate
 from cdpr_fk.robot import load_robot, packaged_robot_path
 from cdpr_fk.tools.calibrate import main
 
 NOMINAL = str(packaged_robot_path('craft_like_4c'))
-
-
-@pytest.fixture(scope='module')
-def pair(tmp_path_factory):
-    """A small calibration recording (model error, noise) and a noise-free-reference validation."""
-    d = tmp_path_factory.mktemp('cal')
-    noise = NoiseSettings(enabled=True)
-    generate(NOMINAL, path='calibration-poses', poses=24, hold=0.2, transition=0.1, rate=50.0,
-             seed=11, noise=noise, out=d / 'cal.mcap', perturb_seed=3, wrench_topic=False)
-    true_file = d / 'cal_true_robot.yaml'
-    # validation: quantized encoders; tracker and load cells exact, so that the errors
-    # below are the calibrated model's and not the references' noise
-    exact_refs = NoiseSettings(enabled=True, tracker_base_mpe=0.0, tracker_distance_mpe=0.0,
-                               tracker_angle_mpe_deg=0.0, load_cell_mpe=0.0)
-    generate(NOMINAL, path='spiral-dense', n=20, speed=0.3, rate=20.0, seed=12,
-             noise=exact_refs, out=d / 'val.mcap', true_robot_path=str(true_file),
-             wrench_topic=False)
-    return d
 
 
 def test_calibrates_and_meets_the_targets_on_held_out_data(pair, tmp_path, capsys):
@@ -109,33 +91,3 @@ def test_non_convergence_unknown_keys_and_names(pair, tmp_path):
                          '--parameters', 'exit_point', 'cables.cable_9.length_offset')
     assert code == 2 and 'cable_9' in err and len(err.splitlines()) == 1, err
     assert not out.exists()
-
-
-def test_nearest_stamp_pairing():
-    from cdpr_fk.tools.calibrate import _nearest
-    keys = np.array([0.0, 0.01, 0.02, 0.05])
-    idx = _nearest(np.array([0.0004, 0.0104, 0.016, 0.035, 0.0502, 0.2]), keys, 1e-3)
-    np.testing.assert_array_equal(idx, [0, 1, -1, -1, 3, -1])
-
-
-def test_tracker_dropouts_are_skipped(pair, tmp_path):
-    from cdpr_msgs_py import bags, mcap_io
-    dropped = tmp_path / 'dropouts.mcap'
-    with bags.open_bag(pair / 'cal.mcap') as reader, mcap_io.McapWriter(dropped) as writer:
-        k = 0
-        for r in reader.messages():
-            if r.topic == '/laser_tracker/pose':
-                k += 1
-                if k % 4 == 0:
-                    continue              # every 4th tracker pose lost
-            writer.add(r.topic, bags.deserialize(r), r.log_time)
-    out = tmp_path / 'c.yaml'
-    code = main(['--robot', NOMINAL, '--bag', str(dropped), '--out', str(out), '--report-dir',
-                 str(tmp_path), '--quiet'])
-    assert code == 0
-    report = json.loads((tmp_path / 'calibration.json').read_text())
-    with bags.open_bag(pair / 'cal.mcap') as reader:
-        total = reader.topics['/cdpr/joint_states'].message_count
-    assert report['samples']['paired'] == total - total // 4
-    true = load_robot(pair / 'cal_true_robot.yaml')
-    assert np.abs(load_robot(out).exit_points - true.exit_points).max() < 1e-3

@@ -1,0 +1,150 @@
+"""
+What a calibration can tell: identifiability of the parameters, residuals, FK errors.
+
+* :func:`unidentifiable_combinations`: parameter combinations the data leave
+  to the priors (eigen-analysis of the reduced information matrix);
+* :func:`fit_residuals`: the sensors' residuals of the fitted per-sample states;
+* :func:`fk_errors`: FK with a robot over a recording, against its tracker
+  and load cells (the errors before and after a calibration).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+from typing import Sequence
+
+import numpy as np
+
+from .calibration_data import Measurements, wrap_angle
+from .kinetostatics import KinetostaticModel
+from .robot import Robot
+from .solvers import cold_start, NewtonSolver
+
+
+def unidentifiable_combinations(S: np.ndarray, prior_std: np.ndarray, names: Sequence[str],
+                                threshold: float = 1.0, top: int = 4) -> list[dict]:
+    """
+    Parameter combinations whose information comes mostly from the prior.
+
+    With the parameters scaled by their prior std, the reduced information
+    matrix is ``I + D``: D the data's share. Eigenvectors of ``D S D`` whose
+    eigenvalue is below ``1 + threshold`` carry at most ``threshold`` times the
+    prior's information. Each is named by its largest components.
+    """
+    Sn = S * prior_std[:, None] * prior_std[None, :]
+    values, vectors = np.linalg.eigh(0.5 * (Sn + Sn.T))
+    out = []
+    for value, vec in zip(values, vectors.T):
+        data_share = value - 1.0
+        if data_share >= threshold:
+            continue
+        order = np.argsort(-np.abs(vec))[:top]
+        comps = [{'parameter': names[j], 'weight': float(vec[j])} for j in order
+                 if abs(vec[j]) >= 0.2]
+        out.append({'data_information_over_prior': float(max(data_share, 0.0)),
+                    'posterior_std_over_prior_std': float(1.0 / math.sqrt(max(value, 1e-300))),
+                    'components': comps,
+                    'description': ' '.join(f'{c["weight"]:+.2f} {c["parameter"]}'
+                                            for c in comps)})
+    return out
+
+
+def _stats(v, rms=False):
+    v = np.abs(v[np.isfinite(v)])
+    if v.size == 0:
+        return None
+    out = {'mean': float(v.mean()), 'max': float(v.max())}
+    if rms:
+        out['rms'] = float(np.sqrt(np.mean(v * v)))
+    return out
+
+
+@dataclass
+class FKErrors:
+    """FK with one robot over a recording, against the tracker (and load cells)."""
+
+    poses: np.ndarray             # FK poses (N, 6), NaN where no solution
+    tensions: np.ndarray          # (N, m)
+    position_error: np.ndarray    # (N,) m, |p_fk - p_tracker|
+    orientation_error: np.ndarray  # (N, 3) rad, wrapped angle differences
+    tension_error: np.ndarray | None  # (N, m) N
+    failures: int
+
+    def summary(self) -> dict:
+        """Mean/rms/max in mm, deg, N (finite samples only)."""
+        ori = np.degrees(self.orientation_error)
+        return {
+            'samples': int(len(self.position_error)),
+            'fk_failures': int(self.failures),
+            'position_error_mm': _stats(1e3 * self.position_error, rms=True),
+            'orientation_error_deg': {ax: _stats(ori[:, j]) for j, ax in
+                                      enumerate(('roll', 'pitch', 'yaw'))},
+            'tension_error_N': (None if self.tension_error is None
+                                else _stats(self.tension_error)),
+        }
+
+
+def fk_errors(robot: Robot, meas: Measurements, start_from_tracker: bool = True) -> FKErrors:
+    """
+    Run FK (warm-started Newton) with ``robot`` over ``meas``.
+
+    The first sample, and any after a failed solve, starts from the tracker pose
+    (as fk_node given ``initial_pose``), or with ``start_from_tracker=False``
+    from a cold start. A sample with no acceptable solution (e.g. a cable
+    that the robot model says is slack) is NaN and counted in ``failures``.
+    Compares to the tracker (positions; orientations if 6-DOF) and the load
+    cells (through the robot's load-cell gains and offsets).
+    """
+    model = KinetostaticModel(robot)
+    solver = NewtonSolver(model)
+    n, m = len(meas), robot.num_cables
+    poses = np.full((n, 6), np.nan)
+    tensions = np.full((n, m), np.nan)
+    tracker = (meas.tracker_poses if meas.has_tracker else np.full((n, 6), np.nan))
+    failures = 0
+    for k in range(n):
+        la = robot.undeformed_lengths_from_positions(meas.positions[k])
+        wrench = None if meas.wrenches is None else meas.wrenches[k]
+        result = None
+        if solver.initialized:
+            result = solver.solve(la, wrench)
+        tracked = start_from_tracker and np.isfinite(tracker[k, :3]).all()
+        if (result is None or not result.acceptable) and tracked:
+            start = np.nan_to_num(tracker[k])   # position-only: level start
+            result = solver.initialize(start, None, la, wrench)
+        elif result is None or not result.acceptable:
+            result = cold_start(model, la, wrench)
+            if result.acceptable:
+                solver.set_state((result.pose, result.tensions))
+        if result.acceptable:
+            poses[k], tensions[k] = result.pose, result.tensions
+        else:
+            failures += 1
+    pos = np.linalg.norm(poses[:, :3] - tracker[:, :3], axis=1)
+    ori = wrap_angle(poses[:, 3:] - tracker[:, 3:])
+    ten = None if meas.tensions is None else (robot.load_cell_gain * tensions
+                                              + robot.load_cell_offset - meas.tensions)
+    return FKErrors(poses, tensions, pos, ori, ten, failures)
+
+
+def fit_residuals(result, meas: Measurements | None = None) -> dict:
+    """Tracker, load-cell and IMU residuals of the fitted per-sample states (mm, deg, N)."""
+    meas = result.measurements if meas is None else meas
+    robot = result.robot
+    out = {}
+    if meas.has_tracker:
+        d = result.poses - meas.tracker_poses
+        dist = np.linalg.norm(d[:, :3], axis=1)
+        out['tracker_position_mm'] = {'rms': float(1e3 * np.sqrt(np.mean(dist**2))),
+                                      'max': float(1e3 * np.max(dist))}
+        if meas.six_dof:
+            a = np.degrees(wrap_angle(d[:, 3:]))
+            a = a[np.isfinite(a).all(axis=1)]
+            out['tracker_orientation_deg'] = {'rms': float(np.sqrt(np.mean(a * a))),
+                                              'max': float(np.max(np.abs(a)))}
+    if meas.tensions is not None:
+        t = robot.load_cell_gain * result.tensions + robot.load_cell_offset - meas.tensions
+        t = t[np.isfinite(t)]
+        out['load_cells_N'] = {'rms': float(np.sqrt(np.mean(t * t))),
+                               'max': float(np.max(np.abs(t)))}
+    return out

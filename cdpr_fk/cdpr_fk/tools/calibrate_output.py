@@ -1,0 +1,113 @@
+"""
+cdpr_calibrate's outputs: the ``calibration:`` record, ``calibration.json`` and the figures.
+
+``calibration.json`` keys: the recordings and robot files; ``samples``
+(paired, fitted, holds, settling); ``streams`` (per stream: messages, paired,
+non-finite values dropped); ``tracker`` (6-DOF / position only / none);
+``fit`` (iterations, chi-square, degrees of freedom, chi-square per degree
+of freedom, covariance scale, residuals); ``parameters`` (nominal, fitted,
+std, prior std, change); ``unidentifiable``; ``notes``; FK errors before and
+after on the calibration and validation data.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def calibration_record(args, result) -> dict:
+    """Return the robot file's ``calibration:`` record (keys :func:`load_robot` accepts)."""
+    return {
+        'tool': 'cdpr_calibrate',
+        'recording': str(args.bag),
+        'nominal_robot': str(args.robot),
+        'parameter_names': list(result.names),
+        'nominal_values': [float(v) for v in result.nominal],
+        'fitted_values': [float(v) for v in result.fitted],
+        'standard_deviations': [float(v) for v in result.std],
+        'covariance': [[float(v) for v in row] for row in result.covariance],
+        'notes': 'standard deviations and covariance in the units of each parameter '
+                 '(m, m per encoder unit, kg, N, rad, 1), from the fit with priors'
+                 + ('' if result.covariance_scale == 1.0 else
+                    f', scaled by chi-square per dof ({result.covariance_scale:.4g})'),
+    }
+
+
+def summary(args, result, raw_info, hold_info, meas, fit_time, fk_fit, validation) -> dict:
+    """Return the content of ``calibration.json``."""
+    from cdpr_fk.calibration import fit_residuals
+    tracker = ('none' if not meas.has_tracker else '6-DOF' if meas.six_dof
+               else 'position only')
+    return {
+        'nominal_robot': str(args.robot), 'recording': str(args.bag),
+        'calibrated_robot': str(args.out),
+        'samples': {'paired': raw_info['encoder_samples'], 'fitted': result.samples,
+                    'static_holds_averaged': hold_info is not None and hold_info['holds_used'] > 0,
+                    'holds': hold_info},
+        'streams': raw_info,
+        'dropped_in_fit': result.dropped,
+        'tracker': tracker,
+        'load_cells': meas.tensions is not None, 'wrench_topic': meas.wrenches is not None,
+        'imu': meas.imu is not None,
+        'fit': {'iterations': result.iterations, 'cost_initial': result.cost_initial,
+                'chi_square': result.cost_final, 'time_s': fit_time,
+                'residuals': result.residual_count, 'unknowns': result.unknown_count,
+                'degrees_of_freedom': result.degrees_of_freedom,
+                # ~1 when the noise model fits the data; >> 1: model error the parameters
+                # cannot absorb, or stds set too small
+                'chi_square_per_dof': result.chi_square_per_dof,
+                'covariance_scale': result.covariance_scale,
+                'residuals_after': fit_residuals(result)},
+        'parameters': [{'name': n, 'nominal': float(a), 'fitted': float(b), 'std': float(s),
+                        'prior_std': float(p), 'change': float(b - a)}
+                       for n, a, b, s, p in zip(result.names, result.nominal, result.fitted,
+                                                result.std, result.prior_std)],
+        'unidentifiable': result.unidentifiable,
+        'notes': result.notes,
+        'fk_on_calibration_data': fk_fit,
+        'validation': validation,
+    }
+
+
+def figures(report_dir: Path, result, before, after):
+    """Write parameter_changes.png and (with a validation) validation_errors.png."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from cdpr_fk.parameters import ParameterSet
+    kinds = ParameterSet(result.robot, result.names).kinds
+    scale = np.array([1e3 if k in ('exit_point', 'anchor_point', 'length_offset',
+                                   'center_of_mass') else 1.0 for k in kinds])
+    fig, ax = plt.subplots(figsize=(max(8, 0.25 * len(result.names)), 4.5))
+    x = np.arange(len(result.names))
+    ax.errorbar(x, (result.fitted - result.nominal) * scale, yerr=result.std * scale, fmt='o',
+                ms=3, capsize=2)
+    ax.axhline(0, color='k', lw=0.5)
+    ax.set_xticks(x, result.names, rotation=90, fontsize=6)
+    ax.set_ylabel('fitted - nominal (mm for points/offsets/CoM; 1 for gains, kg, factor)')
+    ax.set_title('parameter changes with 1-sigma error bars')
+    fig.tight_layout()
+    fig.savefig(report_dir / 'parameter_changes.png', dpi=120)
+    plt.close(fig)
+    if before is None:
+        return
+    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    for label, e in (('nominal', before), ('calibrated', after)):
+        axes[0].plot(1e3 * e.position_error, label=label, lw=0.8)
+        axes[1].plot(np.degrees(np.linalg.norm(e.orientation_error, axis=1)), label=label,
+                     lw=0.8)
+        if e.tension_error is not None:
+            axes[2].plot(np.abs(e.tension_error).mean(axis=1), label=label, lw=0.8)
+    axes[0].set_ylabel('position error, mm')
+    axes[1].set_ylabel('orientation error, deg')
+    axes[2].set_ylabel('mean |tension error|, N')
+    axes[2].set_xlabel('validation sample')
+    for a in axes:
+        if a.lines and any(np.nanmax(line.get_ydata(), initial=0) > 0 for line in a.lines):
+            a.set_yscale('log')
+            a.legend()
+    axes[0].set_title('FK on the validation recording, before and after calibration')
+    fig.tight_layout()
+    fig.savefig(report_dir / 'validation_errors.png', dpi=120)
+    plt.close(fig)
