@@ -40,6 +40,7 @@ from .calibration_report import (  # noqa: F401
 from .kinetostatics import KinetostaticModel
 from .parameters import DEFAULT_KINDS, parameter_names, ParameterSet, PULLEY_KINDS
 from .robot import Robot
+from .sensors import tensions_from_load_cells
 from .solvers import cold_start, initial_tensions, newton_solve
 
 
@@ -137,7 +138,12 @@ class _Problem:
         self.tracker = next((b for b in self.blocks if b.name == 'tracker'), None)
 
     def evaluate(self, theta, X, want_jacobian=True, want_parameters=True):
-        """Whitened residuals r (N, K), priors rp (P,), and A (N, K, 6+m), B (N, K, P)."""
+        """
+        Whitened residuals r (N, K), priors rp (P,), state Jacobian A (N, K, 6+m), and B.
+
+        B, the parameter Jacobian, is a list of row blocks ``(first_row, array (N, k,
+        P))``: only the blocks where a parameter enters (:meth:`dense_parameters` joins them).
+        """
         robot = self.pset.robot(theta)
         parts = [b.evaluate(theta, robot, X, want_jacobian, want_parameters)
                  for b in self.blocks]
@@ -148,9 +154,20 @@ class _Problem:
         A = np.concatenate([p[1] for p in parts], axis=1)
         B = None
         if want_parameters:
-            B = np.concatenate([np.zeros(p[0].shape + (len(theta),)) if p[2] is None else p[2]
-                                for p in parts], axis=1)
+            B, row = [], 0
+            for p in parts:
+                if p[2] is not None and np.any(p[2]):
+                    B.append((row, p[2]))
+                row += p[0].shape[1]
         return r, rp, A, B
+
+    @staticmethod
+    def dense_parameters(B, shape) -> np.ndarray:
+        """The row blocks of :meth:`evaluate`'s B as one array (N, K, P)."""
+        out = np.zeros(shape)
+        for row, block in B:
+            out[:, row:row + block.shape[1]] = block
+        return out
 
     def cost(self, theta, X) -> float:
         r, rp, _, _ = self.evaluate(theta, X, want_jacobian=False)
@@ -198,12 +215,17 @@ class _Problem:
     def normal_blocks(self, r, rp, A, B):
         At = A.transpose(0, 2, 1)
         Hxx = At @ A
-        Hxt = At @ B
-        P = B.shape[2]
-        Bf = B.reshape(-1, P)
-        Htt = Bf.T @ Bf + np.diag(1.0 / self.prior_std**2)
         gx = (At @ r[..., None])[..., 0]
-        gt = Bf.T @ r.reshape(-1) + rp / self.prior_std
+        P = len(self.theta0)
+        Hxt = np.zeros((len(r), A.shape[2], P))
+        Htt = np.diag(1.0 / self.prior_std**2)
+        gt = rp / self.prior_std
+        for row, block in B:
+            rows = slice(row, row + block.shape[1])
+            Hxt += At[:, :, rows] @ block
+            Bf = block.reshape(-1, P)
+            Htt = Htt + Bf.T @ Bf
+            gt = gt + Bf.T @ r[:, rows].reshape(-1)
         return Hxx, Hxt, Htt, gx, gt
 
     @staticmethod
@@ -232,7 +254,8 @@ def initial_states(robot: Robot, meas: Measurements) -> np.ndarray:
     With a tracker: position from the tracker; orientation from the tracker,
     or where it has none by Newton FK with ``robot`` from the tracker
     position. Without a tracker: FK with ``robot`` from the encoders (cold
-    start). Tensions from the statics at that pose.
+    start). Tensions from the load cells (through their gains and offsets), else
+    from the statics at that pose.
     """
     model = KinetostaticModel(robot)
     m = robot.num_cables
@@ -250,7 +273,10 @@ def initial_states(robot: Robot, meas: Measurements) -> np.ndarray:
             y, _, _ = newton_solve(model, la, wrench, pose, initial_tensions(model, pose, wrench))
             pose[3:] = y[3:6] if np.isfinite(y).all() else 0.0
         X[k, :6] = pose
-        X[k, 6:] = initial_tensions(model, pose, wrench)
+        cells = None if meas.tensions is None else tensions_from_load_cells(
+            meas.tensions[k], robot.load_cell_gain, robot.load_cell_offset)
+        X[k, 6:] = (cells if cells is not None and np.isfinite(cells).all()
+                    else initial_tensions(model, pose, wrench))
     return X
 
 

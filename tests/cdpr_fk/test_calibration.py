@@ -128,10 +128,11 @@ def test_schur_step_equals_the_dense_normal_equations(nominal, true_robot):
     n, nr, nx = A.shape
     P = len(names)
     J = np.zeros((n * nr + P, n * nx + P))
+    Bd = prob.dense_parameters(B, (n, nr, P))
     res = np.concatenate([r.ravel(), rp])
     for k in range(n):
         J[k * nr:(k + 1) * nr, k * nx:(k + 1) * nx] = A[k]
-        J[k * nr:(k + 1) * nr, n * nx:] = B[k]
+        J[k * nr:(k + 1) * nr, n * nx:] = Bd[k]
     J[n * nr:, n * nx:] = np.diag(1.0 / prob.prior_std)
     step = np.linalg.lstsq(J, -res, rcond=None)[0]
     # (normal equations vs QR: agreement to the conditioning, far below any real error)
