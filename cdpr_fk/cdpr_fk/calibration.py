@@ -163,7 +163,7 @@ class _Problem:
 
     @staticmethod
     def dense_parameters(B, shape) -> np.ndarray:
-        """The row blocks of :meth:`evaluate`'s B as one array (N, K, P)."""
+        """Return the row blocks of :meth:`evaluate`'s B as one array (N, K, P)."""
         out = np.zeros(shape)
         for row, block in B:
             out[:, row:row + block.shape[1]] = block
