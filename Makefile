@@ -55,6 +55,12 @@ calibrate-demo: kernels
 	  --validation-bag recordings/craft_like_4c_validation.mcap \
 	  --out reports/calibration_demo/craft_like_4c_calibrated.yaml \
 	  --report-dir reports/calibration_demo
+	$(VENV)/bin/cdpr_calibrate --robot cdpr_fk/cdpr_fk/robots/uacdpr_like_4c.yaml \
+	  --bag recordings/uacdpr_like_4c_calibration.mcap \
+	  --validation-bag recordings/uacdpr_like_4c_validation.mcap \
+	  --no-tracker --load-cell-std 0.5 --imu-std 0.02 \
+	  --out reports/calibration_demo/uacdpr_like_4c_self_calibrated.yaml \
+	  --report-dir reports/calibration_demo/no_tracker
 
 bench-calibration: kernels
 	$(PY) bench/calibration.py

@@ -37,6 +37,7 @@ from .calibration_data import (  # noqa: F401 - the public API of the calibratio
 from .calibration_models import sensor_blocks
 from .calibration_report import (  # noqa: F401
     fit_residuals, fk_errors, FKErrors, unidentifiable_combinations)
+from .calibration_states import start_without_tracker, unstable_samples
 from .kinetostatics import KinetostaticModel
 from .parameters import DEFAULT_KINDS, parameter_names, ParameterSet, PULLEY_KINDS
 from .robot import Robot
@@ -119,10 +120,23 @@ class CalibrationResult:
         return self.cost_final / max(self.degrees_of_freedom, 1)
 
 
-def default_parameter_names(robot: Robot, with_load_cells: bool) -> list[str]:
-    """Exit/anchor points, offsets, gains, centre of mass, stiffness (+ pulleys; mass w/ cells)."""
-    kinds = DEFAULT_KINDS + (PULLEY_KINDS if robot.has_pulleys else ()) + (
-        ('mass',) if with_load_cells else ())
+def default_parameter_names(robot: Robot, with_load_cells: bool, with_imu: bool = False,
+                            with_tracker: bool = True) -> list[str]:
+    """
+    Return the default parameter set for the data at hand.
+
+    With a tracker: exit/anchor points, offsets, gains, centre of mass,
+    stiffness, pulley radius and axis (robots with pulleys), mass with load
+    cells. Without a tracker (self-calibration): the same with the mass, plus
+    the load cells' gains and offsets and the IMU mount for the sensors present
+    (what the data cannot separate is left to the priors and reported).
+    """
+    kinds = DEFAULT_KINDS + (PULLEY_KINDS if robot.has_pulleys else ())
+    if with_load_cells or not with_tracker:
+        kinds += ('mass',)
+    if not with_tracker:
+        kinds += (('load_cell_gain', 'load_cell_offset') if with_load_cells else ()) + (
+            ('imu_orientation',) if with_imu and robot.imu is not None else ())
     return parameter_names(robot, kinds)
 
 
@@ -377,14 +391,16 @@ def calibrate(nominal: Robot, meas: Measurements, names: Sequence[str] | None = 
     notes = []
     meas = _prepare(nominal, meas, use_tracker, notes, noise.tracker_angle_std)
     if names is None:
-        names = default_parameter_names(nominal, meas.tensions is not None)
+        names = default_parameter_names(nominal, meas.tensions is not None, meas.imu is not None,
+                                        meas.has_tracker)
     pset = ParameterSet(nominal, names)
     _check_data(nominal, meas, pset, notes)
     theta0 = pset.vector(nominal)
     prior_std = pset.prior_std(prior_overrides)
     prob = _Problem(pset, meas, noise, prior_std, theta0)
     theta = theta0.copy()
-    X = initial_states(nominal, meas)
+    X = (initial_states(nominal, meas) if meas.has_tracker
+         else start_without_tracker(pset, meas, noise))
     cost = prob.cost(theta, X)
     if not np.isfinite(cost):
         raise CalibrationError('the fit cannot start from the nominal robot: '
@@ -399,6 +415,11 @@ def calibrate(nominal: Robot, meas: Measurements, names: Sequence[str] | None = 
             f'although the linearized model predicts a decrease of {predicted:.3g} '
             '(data inconsistent with the model)')
     _check_divergence(pset, theta, theta0, prior_std, X, divergence_limit)
+    unstable = unstable_samples(pset.robot(theta), meas, X)
+    if len(unstable):
+        raise CalibrationError(
+            f'the fitted states are not stable equilibria at {len(unstable)} of {len(X)} '
+            f'samples (first at stamp {meas.stamps[unstable[0]]:.6f} s): a wrong branch')
     r, rp, A, B = prob.evaluate(theta, X)
     Hxx, Hxt, Htt, gx, gt = prob.normal_blocks(r, rp, A, B)
     S = prob.reduced(Hxx, Hxt, Htt, gx, gt, 0.0)[0]

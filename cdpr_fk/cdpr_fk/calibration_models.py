@@ -199,12 +199,22 @@ class ImuResiduals:
         self.columns = [(j, ax) for j, (kind, _, ax) in enumerate(pset.parsed)
                         if kind == 'imu_orientation']
 
-    def evaluate(self, theta, robot: Robot, X, jacobian: bool, parameters: bool):
-        """Return (r (N, 2), A (N, 2, 6+m) or None, B (N, 2, P) or None)."""
+    @staticmethod
+    def _up(robot: Robot, X):
         n = len(X)
         R_mount = np.ascontiguousarray(mount_rotation(robot.imu.orientation))
         up, jac = np.empty((n, 3)), np.empty((n, 3, 3))
         _batch_up_in_imu(np.ascontiguousarray(X[:, 3:6]), R_mount, up, jac)
+        return R_mount, up, jac
+
+    def predicted(self, robot: Robot, X) -> np.ndarray:
+        """Return the up vector in the IMU frame (N, 3) at the states' orientations."""
+        return self._up(robot, X)[1]
+
+    def evaluate(self, theta, robot: Robot, X, jacobian: bool, parameters: bool):
+        """Return (r (N, 2), A (N, 2, 6+m) or None, B (N, 2, P) or None)."""
+        n = len(X)
+        R_mount, up, jac = self._up(robot, X)
         scale = self.mask / self.std
         r = np.einsum('nka,na->nk', self.basis, up - self.values) * scale
         if not jacobian:

@@ -127,6 +127,20 @@ def fk_errors(robot: Robot, meas: Measurements, start_from_tracker: bool = True)
     return FKErrors(poses, tensions, pos, ori, ten, failures)
 
 
+class _UnitStd:
+    """Unit standard deviations (the residual blocks then give raw differences)."""
+
+    imu_std = 1.0
+
+
+NOISE_FREE = _UnitStd()
+
+
+def X_of(result) -> np.ndarray:
+    """Return the fitted per-sample states [pose, tensions] (N, 6+m) of a calibration result."""
+    return np.concatenate([result.poses, result.tensions], axis=1)
+
+
 def fit_residuals(result, meas: Measurements | None = None) -> dict:
     """Tracker, load-cell and IMU residuals of the fitted per-sample states (mm, deg, N)."""
     meas = result.measurements if meas is None else meas
@@ -147,4 +161,12 @@ def fit_residuals(result, meas: Measurements | None = None) -> dict:
         t = t[np.isfinite(t)]
         out['load_cells_N'] = {'rms': float(np.sqrt(np.mean(t * t))),
                                'max': float(np.max(np.abs(t)))}
+    if meas.imu is not None and robot.imu is not None:
+        from .calibration_models import ImuResiduals
+        from .parameters import ParameterSet
+        imu = ImuResiduals(ParameterSet(robot, []), meas, NOISE_FREE)
+        e = np.degrees(np.einsum('nka,na->nk', imu.basis, imu.predicted(robot, X_of(result))
+                                 - imu.values))[imu.mask > 0]
+        out['imu_tilt_deg'] = {'rms': float(np.sqrt(np.mean(e * e))),
+                               'max': float(np.max(np.abs(e)))}
     return out

@@ -108,11 +108,12 @@ def parse_args(argv=None):
     return ap.parse_args(argv)
 
 
-def _names(robot, spec, with_cells):
+def _names(robot, spec, meas, with_tracker):
     from cdpr_fk.calibration import default_parameter_names
     from cdpr_fk.parameters import KNOWN_KINDS, parameter_names, ParameterError, ParameterSet
     if spec is None:
-        return default_parameter_names(robot, with_cells)
+        return default_parameter_names(robot, meas.tensions is not None, meas.imu is not None,
+                                       with_tracker)
     kinds = [s for s in spec if s in KNOWN_KINDS]
     names = parameter_names(robot, kinds)
     for s in spec:
@@ -164,7 +165,7 @@ def _fit(args, nominal, priors):
         holds, hold_info = cal.average_holds(raw, tol, args.hold_min_samples, settle)
         if holds is not None:
             meas = holds
-    names = _names(nominal, args.parameters, meas.tensions is not None)
+    names = _names(nominal, args.parameters, meas, not args.no_tracker)
     started = time.perf_counter()
     result = cal.calibrate(nominal, meas, names, noise, priors, args.max_iterations,
                            progress=_progress(args.quiet), use_tracker=not args.no_tracker,
@@ -179,10 +180,14 @@ def _fit(args, nominal, priors):
                   'calibrated': cal.fk_errors(result.robot, fitted).summary()}
     if args.validation_bag:
         vmeas, _ = measurements_from_bag(args.validation_bag, nominal, args, False)
-        before = cal.fk_errors(nominal, vmeas)
-        after = cal.fk_errors(result.robot, vmeas)
-        validation = {'recording': str(args.validation_bag), 'nominal': before.summary(),
-                      'calibrated': after.summary()}
+        if args.no_tracker:
+            from cdpr_fk.tools.calibrate_output import held_out_summary
+            validation = held_out_summary(nominal, result.robot, vmeas, noise)
+        else:
+            before = cal.fk_errors(nominal, vmeas)
+            after = cal.fk_errors(result.robot, vmeas)
+            validation = {'nominal': before.summary(), 'calibrated': after.summary()}
+        validation['recording'] = str(args.validation_bag)
     return result, raw_info, hold_info, fit_time, fk_fit, validation, before, after
 
 
@@ -257,7 +262,10 @@ def _print_summary(args, result, raw_info, fit_time, fk_fit, validation):
               + ', '.join(f'{k} {v}' for k, v in sorted(dropped.items())))
     for note in result.notes:
         print(f'cdpr_calibrate: note: {note}')
-    if validation:
+    if validation and 'held_out' in validation:
+        for line in validation['held_out_lines']:
+            print(f'cdpr_calibrate: validation {Path(args.validation_bag).name}: {line}')
+    elif validation:
         vb, va = validation['nominal'], validation['calibrated']
         print(f'cdpr_calibrate: validation {Path(args.validation_bag).name}: position '
               f'{stat(vb, "mean"):.3f} -> {stat(va, "mean"):.3f} mm mean, '

@@ -11,6 +11,7 @@ after on the calibration and validation data.
 """
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -68,6 +69,44 @@ def summary(args, result, raw_info, hold_info, meas, fit_time, fk_fit, validatio
         'fk_on_calibration_data': fk_fit,
         'validation': validation,
     }
+
+
+def held_out_summary(nominal, calibrated, meas, noise) -> dict:
+    """
+    Return the self-calibration's validation: each sensor predicted from encoders + the other.
+
+    Keys ``held_out`` (per prediction, nominal and calibrated: RMS, mean and max
+    error, and the sensor's noise), ``held_out_lines`` (what is printed).
+    """
+    import math
+    from cdpr_fk.calibration_states import predict_held_out
+    from cdpr_fk.calibration_data import drop_non_finite
+    meas = drop_non_finite(dataclasses.replace(meas, tracker_poses=None))
+    out = {'held_out': {}, 'held_out_lines': []}
+    what = (('load_cells_N', 'load cells from encoders + IMU', 1.0, noise.load_cell_std, 'N'),
+            ('imu_tilt_rad', 'roll/pitch from encoders + load cells', math.degrees(1.0),
+             math.degrees(noise.imu_std), 'deg'))
+    predictions = {label: predict_held_out(robot, meas, noise)
+                   for label, robot in (('nominal', nominal), ('calibrated', calibrated))}
+    for key, title, scale, std, unit in what:
+        if key not in predictions['calibrated']:
+            continue
+        entry = {'sensor_noise_std': std, 'unit': unit}
+        for label, p in predictions.items():
+            e = scale * p[key]
+            e = np.abs(e[np.isfinite(e)])
+            entry[label] = {'rms': float(np.sqrt(np.mean(e * e))), 'mean': float(e.mean()),
+                            'max': float(e.max()), 'samples': int(len(meas))}
+        unstable = predictions['calibrated'].get('unstable_' + (
+            'load_cell' if key == 'load_cells_N' else 'imu') + '_prediction', 0)
+        entry['calibrated']['unstable_states'] = unstable
+        out['held_out'][key] = entry
+        c, n = entry['calibrated'], entry['nominal']
+        out['held_out_lines'].append(
+            f'{title}: RMS error {n["rms"]:.3g} -> {c["rms"]:.3g} {unit} (mean {c["mean"]:.3g}, '
+            f'max {c["max"]:.3g}; sensor noise {std:.3g} {unit}, '
+            f'{c["rms"] / std:.2f} x)')
+    return out
 
 
 def figures(report_dir: Path, result, before, after):
