@@ -32,14 +32,17 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .calibration_data import (  # noqa: F401 - the public API of the calibration
-    average_holds, count_distinct_poses, drop_non_finite, find_holds,
-    identity_orientation_while_rotating, Measurements)
+    average_holds, count_distinct_poses, drop_non_finite, find_holds, Measurements)
+from .calibration_lab import (  # noqa: F401
+    detect_position_only, lab_result, lab_start, LabTracker)
 from .calibration_models import sensor_blocks
 from .calibration_report import (  # noqa: F401
-    fit_residuals, fk_errors, FKErrors, unidentifiable_combinations)
+    fit_residuals, fk_errors, FKErrors, gauge_directions, gauge_report,
+    unidentifiable_combinations)
 from .calibration_states import start_without_tracker, unstable_samples
 from .kinetostatics import KinetostaticModel
 from .parameters import DEFAULT_KINDS, parameter_names, ParameterSet, PULLEY_KINDS
+from .registration import matrices_to_quaternions, orientation_status, platform_rotations
 from .robot import Robot
 from .sensors import tensions_from_load_cells
 from .solvers import cold_start, initial_tensions, newton_solve
@@ -108,6 +111,8 @@ class CalibrationResult:
     notes: list = field(default_factory=list)     # what the data made the fit decide
     covariance_scale: float = 1.0  # factor applied to the covariance (chi2: chi2 per dof)
     measurements: Measurements | None = None      # the samples fitted (after cleaning)
+    registration: dict | None = None  # a lab tracker's: calibration_lab.lab_result
+    gauge: list = field(default_factory=list)      # calibration_report.gauge_report
 
     @property
     def degrees_of_freedom(self) -> int:
@@ -144,11 +149,12 @@ class _Problem:
     """Residual blocks, their normal equations and the Schur-complement LM step."""
 
     def __init__(self, pset: ParameterSet, meas: Measurements, noise: NoiseModel,
-                 prior_std: np.ndarray, theta0: np.ndarray, use_tracker: bool = True):
+                 prior_std: np.ndarray, theta0: np.ndarray, use_tracker: bool = True,
+                 lab=None):
         self.pset, self.meas, self.noise = pset, meas, noise
         self.prior_std, self.theta0 = prior_std, theta0
         self.m = pset.reference.num_cables
-        self.blocks = sensor_blocks(pset, meas, noise, use_tracker=use_tracker)
+        self.blocks = sensor_blocks(pset, meas, noise, use_tracker=use_tracker, lab=lab)
         self.tracker = next((b for b in self.blocks if b.name == 'tracker'), None)
 
     def evaluate(self, theta, X, want_jacobian=True, want_parameters=True):
@@ -158,7 +164,7 @@ class _Problem:
         B, the parameter Jacobian, is a list of row blocks ``(first_row, array (N, k,
         P))``: only the blocks where a parameter enters (:meth:`dense_parameters` joins them).
         """
-        robot = self.pset.robot(theta)
+        robot = self.pset.robot(theta[:len(self.pset)])
         parts = [b.evaluate(theta, robot, X, want_jacobian, want_parameters)
                  for b in self.blocks]
         r = np.concatenate([p[0] for p in parts], axis=1)
@@ -171,7 +177,11 @@ class _Problem:
             B, row = [], 0
             for p in parts:
                 if p[2] is not None and np.any(p[2]):
-                    B.append((row, p[2]))
+                    block = p[2]
+                    if block.shape[2] < len(theta):   # robot columns only: pad
+                        block = np.concatenate([block, np.zeros(
+                            block.shape[:2] + (len(theta) - block.shape[2],))], axis=2)
+                    B.append((row, block))
                 row += p[0].shape[1]
         return r, rp, A, B
 
@@ -196,7 +206,7 @@ class _Problem:
 
     def non_finite(self, theta, X) -> str:
         """Say which residuals are not finite (for the error message)."""
-        robot = self.pset.robot(theta)
+        robot = self.pset.robot(theta[:len(self.pset)])
         for b in self.blocks:
             r = b.evaluate(theta, robot, X, False, False)[0]
             bad = ~np.isfinite(r).all(axis=1)
@@ -206,25 +216,33 @@ class _Problem:
                         f'{len(bad)} samples (first at stamp {self.meas.stamps[k]:.6f} s)')
         return 'the prior residuals are not finite'
 
-    def refine_states(self, theta, X, cost, steps=3):
+    def refine_states(self, theta, X, cost=None, steps=3):
         """
         Gauss-Newton steps on the per-sample states only (theta fixed): back onto the statics.
 
         The nearly hard wrench rows make the joint steps follow a curved valley; re-solving
-        each sample's small block after a joint step keeps the iterations few.
+        each sample's small block after a joint step keeps the iterations few. With theta
+        fixed the samples are independent: each takes its step where it lowers its own cost.
         """
+        r, rp, A, _ = self.evaluate(theta, X, want_parameters=False)
+        per_sample = np.sum(r * r, axis=1)
+        idx = np.arange(A.shape[2])
         for _ in range(steps):
-            r, rp, A, _ = self.evaluate(theta, X, want_parameters=False)
             Hxx = A.transpose(0, 2, 1) @ A
-            idx = np.arange(Hxx.shape[1])
             Hxx[:, idx, idx] += 1e-12
             gx = (A.transpose(0, 2, 1) @ r[..., None])[..., 0]
             dX = -np.linalg.solve(Hxx, gx[..., None])[..., 0]
-            new_cost = self.cost(theta, X + dX)
-            if not new_cost < cost:
+            r_new = self.evaluate(theta, X + dX, want_jacobian=False)[0]
+            with np.errstate(invalid='ignore'):
+                new = np.sum(r_new * r_new, axis=1)
+                better = new < per_sample
+            if not better.any():
                 break
-            X, cost = X + dX, new_cost
-        return X, cost
+            X = np.where(better[:, None], X + dX, X)
+            per_sample = np.where(better, new, per_sample)
+            if _ < steps - 1:
+                r, rp, A, _unused = self.evaluate(theta, X, want_parameters=False)
+        return X, float(per_sample.sum() + rp @ rp)
 
     def normal_blocks(self, r, rp, A, B):
         At = A.transpose(0, 2, 1)
@@ -294,15 +312,15 @@ def initial_states(robot: Robot, meas: Measurements) -> np.ndarray:
     return X
 
 
-def _check_data(nominal: Robot, meas: Measurements, pset: ParameterSet, notes: list):
+def _check_data(nominal: Robot, meas: Measurements, pset: ParameterSet, tracker_dof: int):
     """Raise CalibrationError for data that cannot identify ``pset``; returns None."""
     P = len(pset)
     if meas.has_tracker:
-        dof = 6 if meas.six_dof else 3
-        needed = math.ceil(P / dof) + 1
-        distinct = count_distinct_poses(meas.tracker_poses[:, :3], stop_at=needed)
+        needed = math.ceil(P / tracker_dof) + 1
+        finite = np.isfinite(meas.tracker_poses[:, :3]).all(axis=1)
+        distinct = count_distinct_poses(meas.tracker_poses[finite, :3], stop_at=needed)
         what = f'distinct tracker poses (10 mm apart) are too few for {P} parameters with a ' \
-               f'{dof}-DOF tracker'
+               f'{tracker_dof}-DOF tracker'
     else:
         dof = (nominal.num_cables if meas.tensions is not None else 0) + (
             2 if meas.imu is not None else 0)
@@ -316,11 +334,11 @@ def _check_data(nominal: Robot, meas: Measurements, pset: ParameterSet, notes: l
 
 
 def _prepare(nominal: Robot, meas: Measurements, use_tracker: bool, notes: list,
-             angle_std: float) -> Measurements:
-    """Clean the samples, choose the sensors, detect an identity-quaternion tracker."""
+             lab) -> Measurements:
+    """Clean the samples, choose the sensors, detect a placeholder-quaternion tracker."""
     if not use_tracker:
         meas = dataclasses.replace(meas, tracker_poses=None)
-    meas = drop_non_finite(meas)
+    meas = drop_non_finite(meas, require_tracker=lab is None)
     if meas.has_tracker and (len(meas) == 0 or not np.isfinite(meas.tracker_poses[:, :3]).any()):
         raise CalibrationError('no laser-tracker poses paired with encoder readings')
     if len(meas) == 0:
@@ -328,17 +346,19 @@ def _prepare(nominal: Robot, meas: Measurements, use_tracker: bool, notes: list,
     if not meas.has_tracker and meas.tensions is None and meas.imu is None:
         raise CalibrationError('without a tracker, load cells or an IMU are needed '
                                '(none in the data)')
-    if meas.six_dof and not np.any(meas.tracker_poses[:, 3:6][np.isfinite(
-            meas.tracker_poses[:, 3:6])]):
-        # every orientation exactly identity: a position-only tracker if the platform turns
+    if lab is None and meas.six_dof:
+        # every orientation the same (e.g. identity) while the platform turns: position-only
         pos_only = dataclasses.replace(meas, tracker_poses=meas.tracker_poses.copy())
         pos_only.tracker_poses[:, 3:] = np.nan
-        angles = initial_states(nominal, pos_only)[:, 3:6]
-        spread = identity_orientation_while_rotating(meas, angles, angle_std)
-        if spread is not None:
-            notes.append(f'every tracker orientation is the identity while the platform turns '
-                         f'by {math.degrees(spread):.3g} deg (encoders, nominal robot): '
-                         'taken as a position-only tracker')
+        finite = np.isfinite(meas.tracker_poses[:, 3:]).all(axis=1)
+        quaternions = np.zeros((len(meas), 4))
+        quaternions[finite] = matrices_to_quaternions(platform_rotations(
+            meas.tracker_poses[finite, 3:]))
+        status = orientation_status(quaternions, initial_states(nominal, pos_only)[:, 3:6]
+                                    if np.ptp(quaternions[finite], axis=0).max() <= 1e-12
+                                    else None)
+        if status.position_only:
+            notes.append(f'tracker: {status.reason}')
             meas = pos_only
     return meas
 
@@ -348,7 +368,7 @@ def calibrate(nominal: Robot, meas: Measurements, names: Sequence[str] | None = 
               max_iterations: int = 100, tolerance: float = 1e-10,
               progress: Callable[[int, int, float], None] | None = None,
               use_tracker: bool = True, covariance_scale: str = 'none',
-              divergence_limit: float = 50.0) -> CalibrationResult:
+              divergence_limit: float = 50.0, lab=None) -> CalibrationResult:
     """
     Fit the parameters ``names`` of ``nominal`` to ``meas``.
 
@@ -377,6 +397,11 @@ def calibrate(nominal: Robot, meas: Measurements, names: Sequence[str] | None = 
         ``'none'``, or ``'chi2'``: scale the covariance by chi-square per dof.
     divergence_limit : float
         A parameter that moves more than this many prior std has diverged.
+    lab : LabTracker or None
+        The tracker is a lab's (:mod:`cdpr_fk.calibration_lab`): its readings in
+        its own frame and clock, its registration given or estimated with the
+        robot; ``meas.tracker_poses`` then hold its readings at the encoder
+        stamps (tracker frame; for the data checks and holds only).
 
     Raises
     ------
@@ -389,24 +414,33 @@ def calibrate(nominal: Robot, meas: Measurements, names: Sequence[str] | None = 
     if covariance_scale not in ('none', 'chi2'):
         raise CalibrationError(f'covariance_scale must be none or chi2, got {covariance_scale!r}')
     notes = []
-    meas = _prepare(nominal, meas, use_tracker, notes, noise.tracker_angle_std)
+    meas = _prepare(nominal, meas, use_tracker, notes, lab)
     if names is None:
         names = default_parameter_names(nominal, meas.tensions is not None, meas.imu is not None,
                                         meas.has_tracker)
     pset = ParameterSet(nominal, names)
-    _check_data(nominal, meas, pset, notes)
+    if lab is not None:
+        lab = detect_position_only(nominal, meas, lab, notes)
+    _check_data(nominal, meas, pset, 6 if (meas.six_dof if lab is None
+                                           else not lab.position_only) else 3)
     theta0 = pset.vector(nominal)
     prior_std = pset.prior_std(prior_overrides)
-    prob = _Problem(pset, meas, noise, prior_std, theta0)
+    if lab is not None:
+        lab, X, theta0 = lab_start(nominal, meas, lab, noise, notes, theta0)
+        prior_std = np.concatenate([prior_std, lab.prior_std()])
+    else:
+        X = (initial_states(nominal, meas) if meas.has_tracker
+             else start_without_tracker(pset, meas, noise))
+    prob = _Problem(pset, meas, noise, prior_std, theta0, lab=lab)
     theta = theta0.copy()
-    X = (initial_states(nominal, meas) if meas.has_tracker
-         else start_without_tracker(pset, meas, noise))
+    if lab is not None:      # gross outliers of the start out before the first step
+        prob.tracker.weights = prob.tracker.huber_weights(X, noise.huber, theta)
     cost = prob.cost(theta, X)
     if not np.isfinite(cost):
         raise CalibrationError('the fit cannot start from the nominal robot: '
                                + prob.non_finite(theta, X))
     cost0 = cost
-    X, cost = prob.refine_states(theta, X, cost, steps=10)   # best states of the nominal robot
+    X, cost = prob.refine_states(theta, X, steps=10)   # best states of the nominal robot
     theta, X, cost, iteration, accepted, predicted = _levenberg_marquardt(
         prob, theta, X, cost, max_iterations, tolerance, progress, cost0)
     if accepted == 0 and predicted > max(1e-6 * cost, 1.0):
@@ -415,7 +449,8 @@ def calibrate(nominal: Robot, meas: Measurements, names: Sequence[str] | None = 
             f'although the linearized model predicts a decrease of {predicted:.3g} '
             '(data inconsistent with the model)')
     _check_divergence(pset, theta, theta0, prior_std, X, divergence_limit)
-    unstable = unstable_samples(pset.robot(theta), meas, X)
+    P = len(pset)
+    unstable = unstable_samples(pset.robot(theta[:P]), meas, X)
     if len(unstable):
         raise CalibrationError(
             f'the fitted states are not stable equilibria at {len(unstable)} of {len(X)} '
@@ -423,13 +458,15 @@ def calibrate(nominal: Robot, meas: Measurements, names: Sequence[str] | None = 
     r, rp, A, B = prob.evaluate(theta, X)
     Hxx, Hxt, Htt, gx, gt = prob.normal_blocks(r, rp, A, B)
     S = prob.reduced(Hxx, Hxt, Htt, gx, gt, 0.0)[0]
-    cov = np.linalg.inv(0.5 * (S + S.T))
+    full_cov = np.linalg.inv(0.5 * (S + S.T))
+    cov = full_cov[:P, :P]
     result = CalibrationResult(
-        robot=dataclasses.replace(pset.robot(theta), source='<calibrated>'), names=list(names),
-        nominal=theta0, fitted=theta, std=np.zeros(len(theta)), prior_std=prior_std,
-        covariance=cov, poses=X[:, :6].copy(), tensions=X[:, 6:].copy(), iterations=iteration,
-        cost_initial=cost0, cost_final=cost,
-        unidentifiable=unidentifiable_combinations(S, prior_std, names),
+        robot=dataclasses.replace(pset.robot(theta[:P]), source='<calibrated>'),
+        names=list(names), nominal=theta0[:P], fitted=theta[:P], std=np.zeros(P),
+        prior_std=prior_std[:P], covariance=cov, poses=X[:, :6].copy(),
+        tensions=X[:, 6:].copy(), iterations=iteration, cost_initial=cost0, cost_final=cost,
+        unidentifiable=unidentifiable_combinations(
+            S, prior_std, list(names) + ([] if lab is None else lab.names)),
         samples=len(meas), tracker_weights=None if prob.tracker is None
         else prob.tracker.weights.copy(), residual_count=prob.used_rows(),
         unknown_count=prob.unknowns(), dropped=dict(meas.dropped), notes=notes,
@@ -438,6 +475,11 @@ def calibrate(nominal: Robot, meas: Measurements, names: Sequence[str] | None = 
         result.covariance_scale = result.chi_square_per_dof
         result.covariance = cov * result.covariance_scale
     result.std = np.sqrt(np.clip(np.diag(result.covariance), 0.0, None))
+    if lab is not None:
+        result.registration = lab_result(prob, lab, theta, X, full_cov * result.covariance_scale,
+                                         P)
+    result.gauge = gauge_report(result.covariance, result.prior_std,
+                                gauge_directions(names, nominal))
     return result
 
 
@@ -454,9 +496,14 @@ def _levenberg_marquardt(prob: _Problem, theta, X, cost, max_iterations, toleran
     iteration = accepted = 0
     predicted = 0.0
     converged = False
-    for _reweight in range(6):
+    for reweight in range(8):
         inner_converged = False
-        while iteration < max_iterations:
+        # with a tracker the first rounds only get near (10 iterations at most) before its
+        # weights are updated: gross outliers go before they pull the fit far
+        early = reweight < 2 and prob.tracker is not None
+        round_tolerance = max(tolerance, 1e-5) if early else tolerance
+        round_end = iteration + 10 if early else max_iterations
+        while iteration < min(max_iterations, round_end):
             iteration += 1
             r, rp, A, B = prob.evaluate(theta, X)
             Hxx, Hxt, Htt, gx, gt = prob.normal_blocks(r, rp, A, B)
@@ -472,8 +519,10 @@ def _levenberg_marquardt(prob: _Problem, theta, X, cost, max_iterations, toleran
                 except np.linalg.LinAlgError:
                     lam *= 10.0
                     continue
-                dX = -(hg + Y @ dtheta)
-                new_cost = prob.cost(theta + dtheta, X + dX)
+                # the states of the trial back onto the statics before it is judged: the
+                # linear state update leaves the nearly hard wrench rows' curved valley
+                X_trial, new_cost = prob.refine_states(theta + dtheta, X - (hg + Y @ dtheta),
+                                                       steps=2)
                 if np.isfinite(new_cost) and new_cost < cost:
                     improved = True
                     break
@@ -485,22 +534,23 @@ def _levenberg_marquardt(prob: _Problem, theta, X, cost, max_iterations, toleran
                 break
             accepted += 1
             prev_cost = cost
-            theta, X, cost = theta + dtheta, X + dX, new_cost
-            X, cost = prob.refine_states(theta, X, cost)
+            theta, X, cost = theta + dtheta, X_trial, new_cost
             decrease = (prev_cost - cost) / max(prev_cost, 1e-300)
             lam = max(lam / 10.0, 1e-12)
-            if decrease < tolerance or np.max(np.abs(dtheta) / prob.prior_std) < 1e-7:
+            if decrease < round_tolerance or np.max(np.abs(dtheta) / prob.prior_std) < 1e-7:
                 inner_converged = True
                 break
-        if not inner_converged:
+        if iteration >= max_iterations and not inner_converged:
             break
         if prob.tracker is None:
-            converged = True
+            converged = inner_converged
             break
-        weights = prob.tracker.huber_weights(X, prob.noise.huber)
+        weights = prob.tracker.huber_weights(X, prob.noise.huber, theta)
         if np.max(np.abs(weights - prob.tracker.weights)) < 1e-3:
-            converged = True
-            break
+            if inner_converged and not early:
+                converged = True
+                break
+            continue
         prob.tracker.weights = weights
         cost = prob.cost(theta, X)
     if not converged:
@@ -511,7 +561,8 @@ def _levenberg_marquardt(prob: _Problem, theta, X, cost, max_iterations, toleran
 
 def _check_divergence(pset: ParameterSet, theta, theta0, prior_std, X, limit: float):
     """Raise CalibrationError if a parameter ran away or the fitted states lost taut cables."""
-    z = np.abs(theta - theta0) / prior_std
+    P = len(pset)
+    z = np.abs(theta[:P] - theta0[:P]) / prior_std[:P]
     j = int(np.argmax(z))
     if not np.isfinite(theta).all() or z[j] > limit:
         raise CalibrationError(

@@ -63,6 +63,10 @@ class Measurements:
     dropped : dict
         Kind (:data:`KINDS`) -> number of values dropped as non-finite
         (filled by :func:`drop_non_finite` and the readers).
+    member_stamps, member_of : arrays (K,) or None
+        The raw encoder stamps averaged into the samples and the sample each
+        belongs to (a lab tracker's readings are interpolated at each of them,
+        :mod:`cdpr_fk.calibration_lab`); None: one member per sample, its stamp.
 
     """
 
@@ -75,6 +79,8 @@ class Measurements:
     imu: np.ndarray | None = None
     value_counts: dict = field(default_factory=dict)
     dropped: dict = field(default_factory=dict)
+    member_stamps: np.ndarray | None = None
+    member_of: np.ndarray | None = None
 
     def __post_init__(self):
         self.positions = np.asarray(self.positions, dtype=float)
@@ -109,23 +115,38 @@ class Measurements:
         return np.broadcast_to(self.counts.reshape((-1,) + (1,) * (value.ndim - 1)),
                                value.shape)
 
+    def members(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return (member stamps (K,), sample index of each (K,))."""
+        if self.member_stamps is None:
+            return self.stamps, np.arange(len(self))
+        return self.member_stamps, self.member_of
+
     def subset(self, index) -> 'Measurements':
         """Return the samples ``index`` (array of indices or mask); ``dropped`` is kept."""
         def pick(a):
             return None if a is None else np.asarray(a)[index]
+        kept = np.arange(len(self))[index]
+        stamps, of = None, None
+        if self.member_stamps is not None:
+            new_index = np.full(len(self), -1)
+            new_index[kept] = np.arange(len(kept))
+            keep = new_index[self.member_of] >= 0
+            stamps, of = self.member_stamps[keep], new_index[self.member_of[keep]]
         return Measurements(self.positions[index], pick(self.tracker_poses), pick(self.tensions),
                             pick(self.wrenches), pick(self.counts), pick(self.stamps),
                             pick(self.imu), {k: v[index] for k, v in self.value_counts.items()},
-                            dict(self.dropped))
+                            dict(self.dropped), stamps, of)
 
 
-def drop_non_finite(meas: Measurements) -> Measurements:
+def drop_non_finite(meas: Measurements, require_tracker: bool = True) -> Measurements:
     """
     Return ``meas`` without any non-finite value, each counted in ``dropped`` by kind.
 
     A sample whose encoder positions or wrench are not all finite cannot be
     modelled and is removed (kinds ``encoder``, ``wrench``), so is one without
-    a finite tracker position when there is a tracker (``tracker_position``).
+    a finite tracker position when there is a tracker (``tracker_position``)
+    and ``require_tracker`` (a lab tracker's readings are its own stream: a
+    missing one here is a dropout, handled by :mod:`cdpr_fk.calibration_lab`).
     A non-finite orientation angle (``tracker_orientation``), load-cell value
     (``load_cells``, per value) or IMU vector (``imu``) stays NaN: that value
     is left out of the fit, the rest of the sample is used. A tracker without
@@ -145,7 +166,7 @@ def drop_non_finite(meas: Measurements) -> Measurements:
         bad = keep & ~np.isfinite(meas.wrenches).all(axis=1)
         add('wrench', bad.sum())
         keep &= ~bad
-    if meas.has_tracker:
+    if meas.has_tracker and require_tracker:
         bad = keep & ~np.isfinite(meas.tracker_poses[:, :3]).all(axis=1)
         add('tracker_position', bad.sum())
         keep &= ~bad
@@ -336,7 +357,8 @@ def average_holds(meas: Measurements, tolerance: np.ndarray, min_samples: int = 
     out = Measurements(mean(meas.positions)[0], tracker, tensions, mean(meas.wrenches)[0],
                        np.array([len(h) for h in holds], dtype=float),
                        np.array([meas.stamps[h].mean() for h in holds]), imu, value_counts,
-                       dict(meas.dropped))
+                       dict(meas.dropped), np.concatenate([meas.stamps[h] for h in holds]),
+                       np.concatenate([np.full(len(h), k) for k, h in enumerate(holds)]))
     return out, info
 
 
@@ -354,27 +376,3 @@ def count_distinct_poses(positions: np.ndarray, radius: float = 0.01,
             if stop_at is not None and len(centres) >= stop_at:
                 break
     return len(centres)
-
-
-def identity_orientation_while_rotating(meas: Measurements, model_angles: np.ndarray,
-                                        angle_std: float) -> float | None:
-    """
-    Tell whether a tracker's orientations are all identity while the platform rotates.
-
-    A position-only tracker may send an identity quaternion instead of zeros.
-    ``model_angles`` (N, 3) are the platform's angles from the encoders (FK
-    with the nominal robot). Returns the platform's rotation range (rad, the
-    largest peak-to-peak angle) when every tracker orientation is exactly
-    zero and that range exceeds ``max(10 angle_std, 1e-3 rad)``, else None.
-    """
-    if not meas.six_dof:
-        return None
-    angles = meas.tracker_poses[:, 3:]
-    finite = np.isfinite(angles).all(axis=1)
-    if np.any(angles[finite] != 0.0):
-        return None
-    good = np.isfinite(model_angles).all(axis=1)
-    if good.sum() < 2:
-        return None
-    spread = float(np.max(np.ptp(model_angles[good], axis=0)))
-    return spread if spread > max(10.0 * angle_std, 1e-3) else None

@@ -51,7 +51,8 @@ class StaticsResiduals:
     def evaluate(self, theta, robot: Robot, X, jacobian: bool, parameters: bool):
         """Return (r (N, m+6), A (N, m+6, 6+m) or None, B (N, m+6, P) or None)."""
         e, Jx, Jp = model_terms(self.pset, robot, X[:, :6], X[:, 6:], self.meas.positions,
-                                self.meas.wrenches, want_parameters=jacobian and parameters)
+                                self.meas.wrenches, want_parameters=jacobian and parameters,
+                                want_state_jacobian=jacobian)
         r = e / self.std
         if not jacobian:
             return r, None, None
@@ -108,7 +109,7 @@ class TrackerResiduals:
         """Rows with a measured value."""
         return int(self.mask.sum())
 
-    def huber_weights(self, X, threshold: float) -> np.ndarray:
+    def huber_weights(self, X, threshold: float, theta=None) -> np.ndarray:
         """
         Huber weights (N,) of the samples: 1 within ``threshold``, threshold / z beyond.
 
@@ -239,10 +240,19 @@ class ImuResiduals:
 
 
 def sensor_blocks(pset: ParameterSet, meas: Measurements, noise, use_tracker: bool = True,
-                  use_load_cells: bool = True, use_imu: bool = True) -> list:
-    """Return the residual blocks of a problem: statics, then each sensor the data have."""
+                  use_load_cells: bool = True, use_imu: bool = True, lab=None) -> list:
+    """
+    Return the residual blocks of a problem: statics, then each sensor the data have.
+
+    ``lab`` (:class:`cdpr_fk.calibration_lab.LabTracker`): the tracker is a lab's,
+    its registration parameters the last of theta.
+    """
     blocks = [StaticsResiduals(pset, meas, noise)]
-    if use_tracker and meas.has_tracker:
+    if lab is not None:
+        from .calibration_lab import LabTrackerResiduals
+        blocks.append(LabTrackerResiduals(lab, meas, noise, len(pset),
+                                          len(pset) + len(lab.names)))
+    elif use_tracker and meas.has_tracker:
         blocks.append(TrackerResiduals(meas, noise))
     if use_load_cells and meas.tensions is not None:
         blocks.append(LoadCellResiduals(pset, meas, noise))

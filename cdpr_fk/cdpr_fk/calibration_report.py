@@ -5,7 +5,10 @@ What a calibration can tell: identifiability of the parameters, residuals, FK er
   to the priors (eigen-analysis of the reduced information matrix);
 * :func:`fit_residuals`: the sensors' residuals of the fitted per-sample states;
 * :func:`fk_errors`: FK with a robot over a recording, against its tracker
-  and load cells (the errors before and after a calibration).
+  and load cells (the errors before and after a calibration);
+* :func:`gauge_directions`, :func:`gauge_report`: the frames the data leave free
+  (exit points and a tracker's frame; anchor points, centre of mass, target)
+  and what fixes them.
 """
 from __future__ import annotations
 
@@ -169,4 +172,76 @@ def fit_residuals(result, meas: Measurements | None = None) -> dict:
                                  - imu.values))[imu.mask > 0]
         out['imu_tilt_deg'] = {'rms': float(np.sqrt(np.mean(e * e))),
                                'max': float(np.max(np.abs(e)))}
+    return out
+
+
+def gauge_directions(names: Sequence[str], robot) -> dict:
+    """
+    Return where the fitted parameters put the base and the platform frames, as functionals.
+
+    {label: (w (P,), unit)} over the robot parameters ``names``: the mean exit
+    point (x, y, z, m) and the set's rotation about x, y, z (rad), where the
+    exit points are free; the same of the anchor points where they are free.
+    Moving the base frame moves every exit point (and a
+    tracker's frame) together; moving the platform frame moves every anchor
+    point (and the centre of mass, a target) together: if the data see neither
+    (no tracker, or a tracker whose frame is estimated too), only the priors
+    fix them, and :func:`gauge_report` says so.
+    """
+    index = {n: j for j, n in enumerate(names)}
+    m = robot.num_cables
+    out = {}
+
+    def functional(entries, unit):
+        w = np.zeros(len(names))
+        for name, value in entries:
+            if name not in index:
+                return None
+            w[index[name]] = value
+        return w, unit
+
+    axes = ('x', 'y', 'z')
+    for kind, frame, points in (('exit_point', 'base', robot.exit_points),
+                                ('anchor_point', 'platform', robot.anchor_points)):
+        for axis in axes:
+            f = functional([(f'cables.{c}.{kind}.{axis}', 1.0 / m) for c in robot.cable_names],
+                           'm')
+            if f is not None:
+                out[f'{frame} frame translation {axis}'] = f
+        # the least-squares rotation of the point set about each axis through the origin:
+        # phi = sum_i (e x p_i) . dp_i / sum_i |e x p_i|^2
+        for e, axis in zip(np.eye(3), axes):
+            tangents = np.cross(e, points)
+            norm = float(np.sum(tangents**2))
+            f = functional([(f'cables.{c}.{kind}.{axes[k]}', tangents[i, k] / norm)
+                            for i, c in enumerate(robot.cable_names) for k in range(3)
+                            if tangents[i, k] != 0.0], 'rad')
+            if f is not None and norm > 0:
+                out[f'{frame} frame rotation about {axis}'] = f
+    return out
+
+
+def gauge_report(covariance: np.ndarray, prior_std: np.ndarray, directions: dict) -> list[dict]:
+    """
+    Return, for each frame functional, how well it is known and what fixes it.
+
+    ``covariance`` (P, P) of the robot parameters, ``prior_std`` (P,),
+    ``directions`` from :func:`gauge_directions`. For a functional w:
+    ``posterior_std`` = sqrt(w^T C w) (its unit), ``prior_std`` =
+    sqrt(sum w_i^2 prior_i^2), ``posterior_std_over_prior_std``, and
+    ``data_over_prior`` = prior variance / posterior variance - 1 (the data's
+    information on it in units of the priors'): < 1, the priors fix the frame
+    (the data cannot); otherwise the data do.
+    """
+    out = []
+    for label, (w, unit) in directions.items():
+        prior_var = float(np.sum(w * w * prior_std**2))
+        post_var = max(float(w @ covariance @ w), 1e-300)
+        data = max(prior_var / post_var - 1.0, 0.0)
+        priors = ('the exit-point priors' if label.startswith('base')
+                  else 'the anchor-point priors')
+        out.append({'direction': label, 'unit': unit, 'posterior_std': math.sqrt(post_var),
+                    'prior_std': math.sqrt(prior_var), 'data_over_prior': data,
+                    'posterior_std_over_prior_std': math.sqrt(post_var / prior_var),
+                    'fixed_by': priors if data < 1.0 else 'the data'})
     return out

@@ -301,11 +301,12 @@ class ParameterSet:
 
 
 @njit(cache=True)
-def _batch_kernel(poses, tensions, lengths_hat, wrenches_n, use_com, params, res, J):
+def _batch_kernel(poses, tensions, lengths_hat, wrenches_n, use_com, params, res, J,
+                  want_jacobian):
     """Evaluate the model kernel for N samples into res (N, m+6) and J (N, m+6, 6+m)."""
     for k in range(poses.shape[0]):
         evaluate_kernel(poses[k], tensions[k], lengths_hat[k], wrenches_n[k], use_com, params,
-                        True, res[k], J[k])
+                        want_jacobian, res[k], J[k if want_jacobian else 0])
 
 
 def rotation_matrices(angles: np.ndarray) -> np.ndarray:
@@ -343,7 +344,8 @@ def _finite_difference_parameters(pset, robot, poses, tensions, positions, wrenc
 
 
 def model_terms(pset: ParameterSet, robot: Robot, poses, tensions, positions, wrenches=None,
-                want_parameters: bool = True, finite_differences: bool = False):
+                want_parameters: bool = True, finite_differences: bool = False,
+                want_state_jacobian: bool = True):
     """
     Physical equilibrium residuals and their Jacobians for N samples.
 
@@ -367,6 +369,8 @@ def model_terms(pset: ParameterSet, robot: Robot, poses, tensions, positions, wr
     finite_differences : bool
         Parameter Jacobian by central differences of the compiled kernel instead of the
         analytic formulas (a check).
+    want_state_jacobian : bool
+        False: the residuals only (``Jx`` and ``Jp`` None).
 
     Returns
     -------
@@ -393,12 +397,15 @@ def model_terms(pset: ParameterSet, robot: Robot, poses, tensions, positions, wr
                                           * model._wrench_norm)
         use_com = False
     res = np.empty((n, m + 6))
-    J = np.empty((n, m + 6, 6 + m))
-    _batch_kernel(poses, tensions, lengths_hat, wrenches_n, use_com, model.params, res, J)
+    J = np.empty((n if want_state_jacobian else 1, m + 6, 6 + m))
+    _batch_kernel(poses, tensions, lengths_hat, wrenches_n, use_com, model.params, res, J,
+                  want_state_jacobian)
     # kernel scaling -> physical units: length rows * r, force rows / ws, torque rows * r / ws
     row_scale = np.concatenate([np.full(m, model.r), np.full(3, 1.0 / model.wrench_scale),
                                 np.full(3, model.r / model.wrench_scale)])
     e = res * row_scale
+    if not want_state_jacobian:
+        return e, None, None
     Jx = J * row_scale[None, :, None]
     if not want_parameters:
         return e, Jx, None

@@ -239,7 +239,8 @@ def test_identity_quaternions_of_a_position_only_tracker(nominal, true_robot):
     meas = _measure(true_robot, _random_poses(model, 30, seed=1), seed=2)
     meas.tracker_poses[:, 3:] = 0.0
     result = calibrate(nominal, meas, noise=NOISE)
-    assert any('identity' in n and 'position-only' in n for n in result.notes), result.notes
+    assert any('[0.0, 0.0, 0.0, 1.0]' in n and 'position-only' in n for n in result.notes), \
+        result.notes
     assert not result.measurements.six_dof
     held = _measure(true_robot, _random_poses(model, 10, seed=9), seed=10)
     assert fk_errors(result.robot, held).summary()['position_error_mm']['mean'] < 0.1
@@ -268,11 +269,12 @@ def test_a_fit_that_diverges_or_cannot_move_is_an_error(nominal, true_robot, mon
         calibrate(nominal, moved, noise=NOISE)
     # data that make every step non-finite: the fit cannot leave the nominal values
     import cdpr_fk.calibration as cal
-    real_cost = cal._Problem.cost
+    real_evaluate = cal._Problem.evaluate
 
-    def cost(self, theta, X):
-        return real_cost(self, theta, X) if np.array_equal(theta, self.theta0) else np.nan
-    monkeypatch.setattr(cal._Problem, 'cost', cost)
+    def evaluate(self, theta, X, *args, **kwargs):
+        out = real_evaluate(self, theta, X, *args, **kwargs)
+        return out if np.array_equal(theta, self.theta0) else (out[0] * np.nan,) + out[1:]
+    monkeypatch.setattr(cal._Problem, 'evaluate', evaluate)
     with pytest.raises(CalibrationError, match='cannot leave the nominal values'):
         calibrate(nominal, meas, noise=NOISE)
 

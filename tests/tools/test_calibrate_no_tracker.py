@@ -74,7 +74,16 @@ def test_what_self_calibration_identifies_and_what_it_cannot(report):
     weak = [set(c['parameter'] for c in u['components']) for u in report['unidentifiable']]
     assert any('platform.mass' in w for w in weak), report['unidentifiable']
     assert ratio('platform.mass') > 0.5
-    assert any(sum('exit_point.z' in n for n in w) == 4 for w in weak)
+    # the frames: without a tracker nothing in the data fixes the base frame (exit points
+    # moved together) or the platform frame (anchor points and centre of mass together):
+    # their priors do, stated in the report
+    gauge = {g['direction']: g for g in report['gauge']}
+    print(json.dumps(gauge))
+    assert len(gauge) == 12
+    for g in gauge.values():
+        # (not exactly 0: the residuals left at the solution turn or shift with the frame)
+        assert g['data_over_prior'] < 1.0 and g['fixed_by'].endswith('priors'), g
+        assert 0.7 < g['posterior_std_over_prior_std'] < 1.0001, g
     # the calibrated file carries the identified sensors for fk_node
     robot = load_robot(report['calibrated_path'])
     assert np.abs(robot.load_cell_offset - true.load_cell_offset).max() < 1.0

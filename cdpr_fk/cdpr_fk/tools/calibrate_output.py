@@ -65,6 +65,9 @@ def summary(args, result, raw_info, hold_info, meas, fit_time, fk_fit, validatio
                        for n, a, b, s, p in zip(result.names, result.nominal, result.fitted,
                                                 result.std, result.prior_std)],
         'unidentifiable': result.unidentifiable,
+        'gauge': result.gauge,
+        'registration': None if result.registration is None else {
+            k: v for k, v in result.registration.items() if k != 'registration'},
         'notes': result.notes,
         'fk_on_calibration_data': fk_fit,
         'validation': validation,
