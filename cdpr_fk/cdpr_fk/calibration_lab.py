@@ -322,3 +322,61 @@ def lab_result(problem, lab: LabTracker, theta, X, covariance, P: int) -> dict:
         'outliers': int(block.outliers), 'dropouts': int(block.dropouts),
         'registration': reg,
     }
+
+
+def tracker_prediction_errors(lab: LabTracker, reg: Registration, stamps, poses,
+                              noise) -> dict:
+    """
+    Tracker readings predicted from poses against the readings: what a lab can check itself.
+
+    ``poses`` (N, 6) at the encoder ``stamps`` (N,) (FK of a robot; NaN rows
+    are failures); the readings are interpolated at ``reg.truth_stamps(stamps)``.
+    A reading further than 10 std (and 0.1 mm) from its prediction is an
+    outlier, counted and left out. Returns {'position_error_mm': mean, rms,
+    max, 'samples', 'outliers', 'dropouts', 'fk_failures'}.
+    """
+    truth = interpolate_truth(lab.samples, reg.truth_stamps(stamps), lab.max_gap,
+                              lab.snap_tolerance, orientation=False)
+    ok = truth.valid & np.isfinite(poses).all(axis=1)
+    y = predict_tracker_frames(poses[ok, :3], platform_rotations(poses[ok, 3:6]), reg,
+                               with_rotations=False)[0]
+    error = np.linalg.norm(y - truth.positions[ok], axis=1)
+    std = noise.tracker_std + noise.tracker_std_per_m * np.linalg.norm(truth.positions[ok], axis=1)
+    outlier = (error > lab.outlier_threshold * std) & (error > OUTLIER_FLOOR_M)
+    e = 1e3 * error[~outlier]
+    return {'position_error_mm': ({'mean': float(e.mean()), 'rms': float(np.sqrt(np.mean(e * e))),
+                                   'max': float(e.max())} if len(e) else None),
+            'samples': int(len(e)), 'outliers': int(outlier.sum()),
+            'dropouts': int((~truth.valid).sum()),
+            'fk_failures': int((~np.isfinite(poses).all(axis=1)).sum())}
+
+
+def validate_lab(nominal, calibrated, registration: Registration, estimated: Sequence[str],
+                 meas: Measurements, lab: LabTracker, noise) -> dict:
+    """
+    A lab's held-out check: the tracker readings of another recording predicted by FK.
+
+    FK (:func:`cdpr_fk.calibration_report.fk_errors`' warm-started Newton,
+    cold-started) with ``calibrated`` and the calibrated frame and target; the
+    clock is the other recording's own, so where it was estimated it is fitted
+    again there (offset and drift only). The nominal robot gets the whole
+    estimated registration fitted on these data (its best case). Returns
+    {'nominal': ..., 'calibrated': ..., 'clock': {...}} of
+    :func:`tracker_prediction_errors`.
+    """
+    clock = [g for g in estimated if g.startswith('clock')]
+    out = {}
+    for label, robot, groups in (('nominal', nominal, tuple(estimated)),
+                                 ('calibrated', calibrated, tuple(clock))):
+        poses = _fk_poses(robot, meas)
+        start = lab.registration if label == 'nominal' else dataclasses.replace(
+            registration, clock_offset=lab.registration.clock_offset,
+            clock_drift_ppm=lab.registration.clock_drift_ppm,
+            clock_reference=lab.registration.clock_reference)
+        reg = start_registration(dataclasses.replace(lab, registration=start, estimate=groups),
+                                 meas.stamps, poses)
+        out[label] = tracker_prediction_errors(lab, reg, meas.stamps, poses, noise)
+        if label == 'calibrated':
+            out['clock'] = {'refitted': bool(clock), 'clock_offset_s': reg.clock_offset,
+                            'clock_drift_ppm': reg.clock_drift_ppm}
+    return out

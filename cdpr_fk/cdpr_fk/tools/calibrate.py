@@ -76,6 +76,19 @@ def parse_args(argv=None):
                     help=f'Huber threshold on tracker residuals, in std (default {noise.huber})')
     ap.add_argument('--position-only', action='store_true',
                     help='use only the tracker positions (a 3-DOF tracker)')
+    ap.add_argument('--tracker-registration', default=None,
+                    metavar='estimate|identity|X,Y,Z,ROLL,PITCH,YAW',
+                    help='the tracker frame in the base frame (m, rad): estimated with the robot, '
+                    'or given (default: the tracker measures in the base frame)')
+    ap.add_argument('--target-offset', default=None, metavar='estimate|X,Y,Z',
+                    help='the tracker target (reflector) in the platform frame, m: estimated or '
+                    'given (default: P itself)')
+    ap.add_argument('--clock-offset', default=None, metavar='estimate|SECONDS',
+                    help='tracker clock minus encoder clock at the first encoder stamp, s: '
+                    'estimated with the drift, or given (default: the same clock)')
+    ap.add_argument('--clock-drift', type=float, default=0.0, metavar='PPM',
+                    help='with a given --clock-offset: the tracker clock\'s drift, ppm '
+                    '(default 0)')
     ap.add_argument('--no-tracker', action='store_true',
                     help='self-calibrate from encoders with load cells and/or an IMU (gravity)')
     ap.add_argument('--no-load-cells', action='store_true', help='ignore load-cell messages')
@@ -155,7 +168,7 @@ def _fit(args, nominal, priors):
     from cdpr_fk import calibration as cal
     from cdpr_fk.tools.calibrate_bag import measurements_from_bag
     noise = _noise(args, cal)
-    raw, raw_info = measurements_from_bag(args.bag, nominal, args)
+    raw, raw_info, lab = measurements_from_bag(args.bag, nominal, args)
     meas, hold_info = raw, None
     if not args.no_hold_averaging:
         tol = args.hold_tolerance / np.abs(nominal.length_per_unit)
@@ -169,18 +182,21 @@ def _fit(args, nominal, priors):
     started = time.perf_counter()
     result = cal.calibrate(nominal, meas, names, noise, priors, args.max_iterations,
                            progress=_progress(args.quiet), use_tracker=not args.no_tracker,
-                           covariance_scale=args.covariance_scale)
+                           covariance_scale=args.covariance_scale, lab=lab)
     fit_time = time.perf_counter() - started
     if not args.quiet:
         sys.stderr.write('\n')
     fitted = result.measurements
     fk_fit = before = after = validation = None
-    if fitted.has_tracker:
+    if fitted.has_tracker and lab is None:
         fk_fit = {'nominal': cal.fk_errors(nominal, fitted).summary(),
                   'calibrated': cal.fk_errors(result.robot, fitted).summary()}
     if args.validation_bag:
-        vmeas, _ = measurements_from_bag(args.validation_bag, nominal, args, False)
-        if args.no_tracker:
+        vmeas, _, vlab = measurements_from_bag(args.validation_bag, nominal, args, False)
+        if lab is not None:
+            from cdpr_fk.tools.calibrate_output import lab_validation
+            validation = lab_validation(nominal, result, vmeas, vlab, noise)
+        elif args.no_tracker:
             from cdpr_fk.tools.calibrate_output import held_out_summary
             validation = held_out_summary(nominal, result.robot, vmeas, noise)
         else:
@@ -262,7 +278,7 @@ def _print_summary(args, result, raw_info, fit_time, fk_fit, validation):
               + ', '.join(f'{k} {v}' for k, v in sorted(dropped.items())))
     for note in result.notes:
         print(f'cdpr_calibrate: note: {note}')
-    if validation and 'held_out' in validation:
+    if validation and 'held_out_lines' in validation:
         for line in validation['held_out_lines']:
             print(f'cdpr_calibrate: validation {Path(args.validation_bag).name}: {line}')
     elif validation:

@@ -167,7 +167,7 @@ def measurements_from_bag(path: str, robot, args, calibration_data: bool = True)
     info = {'encoder_messages': len(js), 'encoder_samples': len(stamps)}
     no_tracker = calibration_data and getattr(args, 'no_tracker', False)
 
-    poses = None
+    poses = lab = None
     if not no_tracker:
         if not msgs[args.tracker_topic]:
             raise CalibrationError(f'{path}: no laser-tracker poses on {args.tracker_topic} '
@@ -178,13 +178,21 @@ def measurements_from_bag(path: str, robot, args, calibration_data: bool = True)
             if fault:
                 drop(fault)
             if fault != 'tracker_position':
-                tracker.add(conv.stamp_to_sec(msg.header.stamp), value)
-        tk, tv = tracker.arrays(6)
+                o = msg.pose.orientation
+                quaternion = [0.0] * 4 if fault else [o.x, o.y, o.z, o.w]
+                tracker.add(conv.stamp_to_sec(msg.header.stamp), np.r_[value, quaternion])
+        tk, tq = tracker.arrays(10)
+        tv = tq[:, :6]
+        # a lab's tracker (own frame and clock): its readings as they are, and paired at the
+        # encoder stamps on its clock (tracker frame) for the data checks and the holds
+        lab = lab_tracker(args, stamps[0], tk, tq[:, :3], tq[:, 6:])
+        pair_at = stamps if lab is None else lab.registration.truth_stamps(stamps)
         if np.isnan(tv[:, 3:]).all(axis=1).all():       # position-only tracker
             poses = np.full((len(stamps), 6), np.nan)
-            poses[:, :3] = pair_series(stamps, tk, tv[:, :3], args.stamp_tolerance, args.max_gap)
+            poses[:, :3] = pair_series(pair_at, tk, tv[:, :3], args.stamp_tolerance,
+                                       args.max_gap)
         else:
-            poses = _pair_columns(stamps, tk, tv, args.stamp_tolerance, args.max_gap,
+            poses = _pair_columns(pair_at, tk, tv, args.stamp_tolerance, args.max_gap,
                                   slice(3, 6))
         paired = int(np.isfinite(poses[:, :3]).all(axis=1).sum())
         info['tracker'] = {'messages': len(msgs[args.tracker_topic]), 'paired': paired}
@@ -251,4 +259,60 @@ def measurements_from_bag(path: str, robot, args, calibration_data: bool = True)
     meas = Measurements(positions, poses, tensions, wrenches, stamps=stamps, imu=imu,
                         dropped=dropped)
     info['non_finite_dropped'] = dict(dropped)
-    return meas, info
+    return meas, info, lab
+
+
+def _numbers(option: str, value: str, count) -> np.ndarray:
+    from cdpr_fk.calibration import CalibrationError
+    try:
+        numbers = np.array([float(v) for v in value.split(',')])
+    except ValueError:
+        numbers = np.array([])
+    if len(numbers) not in count or not np.isfinite(numbers).all():
+        raise CalibrationError(f'{option} {value}: expected "estimate" or '
+                               f'{" or ".join(map(str, count))} comma-separated numbers')
+    return numbers
+
+
+def lab_options(args, reference: float):
+    """
+    (Registration, groups to estimate) from the lab options, or None without any.
+
+    ``--tracker-registration estimate|identity|X,Y,Z,ROLL,PITCH,YAW`` (m, rad),
+    ``--target-offset estimate|X,Y,Z`` (m, platform frame; 6 values: a marker
+    body), ``--clock-offset estimate|SECONDS`` (estimate: offset and drift;
+    a value: fixed, with ``--clock-drift`` ppm). ``reference`` (s): the first
+    encoder stamp, where the clock offset applies.
+    """
+    from cdpr_fk.registration import Registration
+    given = [args.tracker_registration, args.target_offset, args.clock_offset]
+    if all(v is None for v in given):
+        return None
+    estimate, frame, target, offset = [], np.zeros(6), np.zeros(3), 0.0
+    if args.tracker_registration == 'estimate':
+        estimate.append('base_from_tracker')
+    elif args.tracker_registration not in (None, 'identity'):
+        frame = _numbers('--tracker-registration', args.tracker_registration, (6,))
+    if args.target_offset == 'estimate':
+        estimate.append('target_offset')
+    elif args.target_offset is not None:
+        target = _numbers('--target-offset', args.target_offset, (3, 6))
+    if args.clock_offset == 'estimate':
+        estimate += ['clock_offset', 'clock_drift']
+    elif args.clock_offset is not None:
+        offset = float(_numbers('--clock-offset', args.clock_offset, (1,))[0])
+    return Registration(frame, target, offset, args.clock_drift, reference), tuple(estimate)
+
+
+def lab_tracker(args, reference, stamps, positions, quaternions):
+    """The :class:`cdpr_fk.calibration.LabTracker` of the options, or None (base-frame tracker)."""
+    from cdpr_fk.calibration import LabTracker
+    from cdpr_fk.registration_interpolation import TrackerSamples
+    options = lab_options(args, reference)
+    if options is None:
+        return None
+    registration, estimate = options
+    quaternions = np.where(np.isfinite(quaternions), quaternions, 0.0)
+    return LabTracker(TrackerSamples.from_readings(stamps, positions, quaternions), registration,
+                      estimate, max_gap=args.max_gap,
+                      position_only=bool(args.position_only))

@@ -74,6 +74,23 @@ def summary(args, result, raw_info, hold_info, meas, fit_time, fk_fit, validatio
     }
 
 
+def lab_validation(nominal, result, meas, lab, noise) -> dict:
+    """Return the lab validation (:func:`cdpr_fk.calibration_lab.validate_lab`) with its lines."""
+    from cdpr_fk.calibration_lab import validate_lab
+    reg = result.registration
+    out = validate_lab(nominal, result.robot, reg['registration'], reg['estimated'], meas, lab,
+                       noise)
+
+    def stat(entry, key):
+        return (entry['position_error_mm'] or {}).get(key, float('nan'))
+    n, c = out['nominal'], out['calibrated']
+    out['held_out_lines'] = [
+        f'tracker readings predicted by FK: {stat(n, "mean"):.3f} -> {stat(c, "mean"):.4f} mm '
+        f'mean, {stat(n, "max"):.3f} -> {stat(c, "max"):.4f} mm max ({c["samples"]} samples, '
+        f'{c["outliers"]} outliers, {c["dropouts"]} in dropouts)']
+    return out
+
+
 def held_out_summary(nominal, calibrated, meas, noise) -> dict:
     """
     Return the self-calibration's validation: each sensor predicted from encoders + the other.
