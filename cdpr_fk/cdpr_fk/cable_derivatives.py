@@ -14,7 +14,8 @@ from __future__ import annotations
 from numba import njit
 import numpy as np
 
-from .kinetostatics import KinetostaticModel, pulley_states
+from .kinetostatics import KinetostaticModel
+from .pulleys import pulley_states
 
 
 def skew(v: np.ndarray) -> np.ndarray:
