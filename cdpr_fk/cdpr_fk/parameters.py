@@ -303,13 +303,12 @@ class ParameterSet:
 
 
 @njit(cache=True)
-def _batch_kernel(poses, tensions, lengths_hat, wrenches_n, use_com, params, res, J,
-                  want_jacobian):
+def _batch_kernel(poses, tensions, lengths_hat, wrenches_n, use_com, params, res, J):
     """Evaluate the model kernel for N samples into res (N, m+6) and J (N, m+6, 6+m)."""
     work = np.empty(MODEL_WORK_SIZE)
     for k in range(poses.shape[0]):
         evaluate_kernel_work(poses[k], tensions[k], lengths_hat[k], wrenches_n[k], use_com,
-                             params, want_jacobian, res[k], J[k if want_jacobian else 0], work)
+                             params, True, res[k], J[k], work)
 
 
 @njit(cache=True)
@@ -402,9 +401,8 @@ def model_terms(pset: ParameterSet, robot: Robot, poses, tensions, positions, wr
                                           * model._wrench_norm)
         use_com = False
     res = np.empty((n, m + 6))
-    J = np.empty((n if want_state_jacobian else 1, m + 6, 6 + m))
-    _batch_kernel(poses, tensions, lengths_hat, wrenches_n, use_com, model.params, res, J,
-                  want_state_jacobian)
+    J = np.empty((n, m + 6, 6 + m))
+    _batch_kernel(poses, tensions, lengths_hat, wrenches_n, use_com, model.params, res, J)
     # kernel scaling -> physical units: length rows * r, force rows / ws, torque rows * r / ws
     row_scale = np.concatenate([np.full(m, model.r), np.full(3, 1.0 / model.wrench_scale),
                                 np.full(3, model.r / model.wrench_scale)])
