@@ -298,7 +298,8 @@ def _settling_deviation(meas: Measurements, hold: np.ndarray, tracker_std: float
 
 
 def average_holds(meas: Measurements, tolerance: np.ndarray, min_samples: int = 5,
-                  settle_std: tuple | None = None) -> tuple[Measurements | None, dict]:
+                  settle_std: tuple | None = None, moving: int = 0
+                  ) -> tuple[Measurements | None, dict]:
     """
     One averaged sample per static hold (see :func:`find_holds`); (None, info) if none.
 
@@ -308,11 +309,16 @@ def average_holds(meas: Measurements, tolerance: np.ndarray, min_samples: int = 
     hold's final value), is left out; a hold that has fewer than
     ``min_samples`` settled samples is dropped. Each value is the mean of the
     finite raw values (angles unwrapped about the first), and
-    ``value_counts`` says how many went in. ``info``: holds found, used,
-    samples trimmed, holds dropped as unsettled.
+    ``value_counts`` says how many went in. ``moving`` > 0 keeps, beside the
+    holds, up to that many of the samples between them (evenly spread, one
+    sample each): a tracker's clock is seen only in motion. ``info``: holds
+    found, used, samples trimmed, holds dropped as unsettled, moving samples kept.
     """
     holds = find_holds(meas.positions, tolerance, min_samples)
     info = {'holds_found': len(holds), 'settling_samples_trimmed': 0, 'holds_unsettled': 0}
+    in_hold = np.zeros(len(meas), dtype=bool)
+    for h in holds:
+        in_hold[h] = True
     if settle_std is not None:
         kept = []
         for h in holds:
@@ -327,6 +333,11 @@ def average_holds(meas: Measurements, tolerance: np.ndarray, min_samples: int = 
     info['holds_used'] = len(holds)
     if not holds:
         return None, info
+    if moving > 0:
+        between = np.flatnonzero(~in_hold)
+        between = between[::max(1, -(-len(between) // moving))]
+        holds = sorted(holds + [np.array([k]) for k in between], key=lambda h: h[0])
+        info['moving_samples'] = int(len(between))
 
     def mean(a, angle_columns=None):
         if a is None:

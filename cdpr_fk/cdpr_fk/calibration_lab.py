@@ -29,15 +29,18 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import Sequence
 
+from numba import njit
 import numpy as np
 
 from .calibration_data import Measurements
 from .registration import (GEOMETRY_GROUPS, orientation_status, parameter_names,
-                           platform_rotations, pose_jacobian, predict_tracker_frames,
-                           Registration, registration_jacobian, rotation_residuals)
-from .registration_fit import fit_registration, OUTLIER_FLOOR_M
+                           platform_rotations, predict_tracker_frames, Registration,
+                           registration_jacobian, rotation_residuals)
+from .registration_fit import fit_registration, OUTLIER_FLOOR_M, outlier_limit, robust_scale
 from .registration_interpolation import clock_jacobian, interpolate_truth, TrackerSamples
+from .rotation import angular_velocity_map_into, rotation_derivatives_into, rotation_into
 
 #: Prior std of the registration parameters: none to speak of (the gauge is fixed by the
 #: robot's priors); the clock's keep an unobservable clock (static data) bounded.
@@ -93,6 +96,33 @@ class LabTracker:
         return np.array(out, dtype=float)
 
 
+@njit(cache=True)
+def _pose_terms_into(angles, d, R, D, E):
+    """
+    Per pose (N): R (3, 3), D (3, 3) with column a = dR/d angle_a d, E the angular-velocity map.
+
+    The compiled helpers of :mod:`cdpr_fk.rotation`, for all poses in one call
+    (:func:`cdpr_fk.registration.pose_jacobian` is the same per pose).
+    """
+    dR = np.empty((3, 3, 3))
+    for k in range(angles.shape[0]):
+        rotation_into(angles[k], R[k])
+        rotation_derivatives_into(angles[k], dR)
+        angular_velocity_map_into(angles[k], E[k])
+        for a in range(3):
+            for i in range(3):
+                D[k, i, a] = dR[a, i, 0] * d[0] + dR[a, i, 1] * d[1] + dR[a, i, 2] * d[2]
+
+
+def pose_terms(angles: np.ndarray, target: np.ndarray):
+    """Return R (N, 3, 3), d(R d)/d angles (N, 3, 3), E (N, 3, 3) of poses' angles (N, 3)."""
+    n = len(angles)
+    R, D, E = np.empty((n, 3, 3)), np.empty((n, 3, 3)), np.empty((n, 3, 3))
+    _pose_terms_into(np.ascontiguousarray(angles, dtype=np.float64),
+                     np.ascontiguousarray(target[:3], dtype=np.float64), R, D, E)
+    return R, D, E
+
+
 class LabTrackerResiduals:
     """
     The tracker's readings against the states through the registration (rows 3, or 6).
@@ -131,7 +161,8 @@ class LabTrackerResiduals:
         truth = interpolate_truth(self.lab.samples, reg.truth_stamps(self.member_stamps),
                                   self.lab.max_gap, self.lab.snap_tolerance,
                                   orientation=self.dof == 6)
-        R = platform_rotations(X[:, 3:6])
+        R, D, E = pose_terms(X[:, 3:6], reg.target_offset)
+        self._pose_terms = (R, D, E)
         y, Q = predict_tracker_frames(X[:, :3], R, reg, with_rotations=self.dof == 6)
         k = self.member_of
         valid = np.repeat(truth.valid[:, None], self.dof, axis=1)
@@ -166,14 +197,21 @@ class LabTrackerResiduals:
         if not jacobian:
             return r, None, None
         orientation = self.dof == 6
+        R, D, E = self._pose_terms
+        Rbt_T = reg.rotation.T
         A = np.zeros((self.n, self.dof, X.shape[1]))
-        A[:, :, :6] = root[:, :, None] * pose_jacobian(X[:, :6], reg, orientation)
+        # d y / d pose: R_bt^T [I, dR/d angles d]; rotation rows R_bt^T E (tracker axes), the
+        # same as cdpr_fk.registration.pose_jacobian
+        A[:, :3, :3] = Rbt_T
+        A[:, :3, 3:6] = Rbt_T @ D
+        if orientation:
+            A[:, 3:, 3:6] = Rbt_T @ E
+        A *= root[:, :, None]
         B = None
         if parameters and self.names:
             B = np.zeros((self.n, self.dof, self.total))
             if self.geometry_columns:
-                J = registration_jacobian(X[:, :3], platform_rotations(X[:, 3:6]), reg,
-                                          orientation)
+                J = registration_jacobian(X[:, :3], R, reg, orientation)
                 for j, g in self.geometry_columns:
                     B[:, :, self.first + j] = root * J[:, :, g]
             if self.clock_columns:
@@ -195,19 +233,29 @@ class LabTrackerResiduals:
         """
         Robust weights (K,) of the member readings at the state X (and theta).
 
-        1 within ``threshold`` std (RMS over the reading's rows), threshold / z
-        beyond, 0 for an outlier (beyond ``outlier_threshold`` and 0.1 mm).
+        With z a reading's RMS normalized residual over its rows, divided by the
+        factor k >= 1 by which the residuals' median exceeds the noise model's
+        (:func:`cdpr_fk.registration_fit.robust_scale`: far from the solution the
+        residuals are the model's error, not the tracker's noise): 1 within
+        ``threshold``, threshold / z beyond, 0 for an outlier (z beyond
+        ``outlier_threshold`` and the position residual beyond 0.1 mm).
         """
         reg = self.registration(theta)
         truth, res, std, valid = self._members(reg, X)
         z2 = (res / std) ** 2 * valid
-        z = np.sqrt(z2.sum(axis=1) / np.maximum(valid.sum(axis=1), 1))
+        rows = np.maximum(valid.sum(axis=1), 1)
+        norm = np.sqrt(z2.sum(axis=1))
+        ok = valid.all(axis=1)
+        # the median norm of pure noise over 3 rows is CHI3_MEDIAN (1 robust sigma per axis)
+        k = max(1.0, robust_scale(norm[ok], 1e-12)) if ok.any() else 1.0
+        z = norm / np.sqrt(rows) / k
         w = np.where(z <= threshold, 1.0, threshold / np.maximum(z, 1e-300))
         outlier = (z > self.lab.outlier_threshold) & (np.linalg.norm(res[:, :3], axis=1)
                                                       > OUTLIER_FLOOR_M)
         w[outlier] = 0.0
         self.outliers = int((outlier & truth.valid).sum())
         self.dropouts = int((~truth.valid).sum())
+        self.scale = k
         return w
 
 
@@ -324,16 +372,17 @@ def lab_result(problem, lab: LabTracker, theta, X, covariance, P: int) -> dict:
     }
 
 
-def tracker_prediction_errors(lab: LabTracker, reg: Registration, stamps, poses,
-                              noise) -> dict:
+def tracker_prediction_errors(lab: LabTracker, reg: Registration, stamps, poses) -> dict:
     """
     Tracker readings predicted from poses against the readings: what a lab can check itself.
 
     ``poses`` (N, 6) at the encoder ``stamps`` (N,) (FK of a robot; NaN rows
     are failures); the readings are interpolated at ``reg.truth_stamps(stamps)``.
-    A reading further than 10 std (and 0.1 mm) from its prediction is an
-    outlier, counted and left out. Returns {'position_error_mm': mean, rms,
-    max, 'samples', 'outliers', 'dropouts', 'fk_failures'}.
+    A reading further than ``outlier_threshold`` robust std (the median error
+    / 1.5382, :func:`cdpr_fk.registration_fit.robust_scale`) and 0.1 mm from
+    its prediction is an outlier, counted and left out. Returns
+    {'position_error_mm': mean, rms, max, 'samples', 'outliers', 'dropouts',
+    'fk_failures'}.
     """
     truth = interpolate_truth(lab.samples, reg.truth_stamps(stamps), lab.max_gap,
                               lab.snap_tolerance, orientation=False)
@@ -341,8 +390,8 @@ def tracker_prediction_errors(lab: LabTracker, reg: Registration, stamps, poses,
     y = predict_tracker_frames(poses[ok, :3], platform_rotations(poses[ok, 3:6]), reg,
                                with_rotations=False)[0]
     error = np.linalg.norm(y - truth.positions[ok], axis=1)
-    std = noise.tracker_std + noise.tracker_std_per_m * np.linalg.norm(truth.positions[ok], axis=1)
-    outlier = (error > lab.outlier_threshold * std) & (error > OUTLIER_FLOOR_M)
+    outlier = error > outlier_limit(robust_scale(error, 1e-9), lab.outlier_threshold,
+                                    OUTLIER_FLOOR_M)
     e = 1e3 * error[~outlier]
     return {'position_error_mm': ({'mean': float(e.mean()), 'rms': float(np.sqrt(np.mean(e * e))),
                                    'max': float(e.max())} if len(e) else None),
@@ -352,9 +401,9 @@ def tracker_prediction_errors(lab: LabTracker, reg: Registration, stamps, poses,
 
 
 def validate_lab(nominal, calibrated, registration: Registration, estimated: Sequence[str],
-                 meas: Measurements, lab: LabTracker, noise) -> dict:
+                 meas: Measurements, lab: LabTracker) -> dict:
     """
-    A lab's held-out check: the tracker readings of another recording predicted by FK.
+    Check a lab's way: the tracker readings of another recording predicted by FK.
 
     FK (:func:`cdpr_fk.calibration_report.fk_errors`' warm-started Newton,
     cold-started) with ``calibrated`` and the calibrated frame and target; the
@@ -365,6 +414,7 @@ def validate_lab(nominal, calibrated, registration: Registration, estimated: Seq
     :func:`tracker_prediction_errors`.
     """
     clock = [g for g in estimated if g.startswith('clock')]
+    lab = detect_position_only(nominal, meas, lab, [])
     out = {}
     for label, robot, groups in (('nominal', nominal, tuple(estimated)),
                                  ('calibrated', calibrated, tuple(clock))):
@@ -375,7 +425,7 @@ def validate_lab(nominal, calibrated, registration: Registration, estimated: Seq
             clock_reference=lab.registration.clock_reference)
         reg = start_registration(dataclasses.replace(lab, registration=start, estimate=groups),
                                  meas.stamps, poses)
-        out[label] = tracker_prediction_errors(lab, reg, meas.stamps, poses, noise)
+        out[label] = tracker_prediction_errors(lab, reg, meas.stamps, poses)
         if label == 'calibrated':
             out['clock'] = {'refitted': bool(clock), 'clock_offset_s': reg.clock_offset,
                             'clock_drift_ppm': reg.clock_drift_ppm}

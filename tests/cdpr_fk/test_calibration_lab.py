@@ -27,7 +27,8 @@ TRUE_REGISTRATION = Registration([1.2, -0.8, 0.05, 0.002, -0.003, 0.6], [0.03, -
 NOISE = NoiseModel(tracker_std=10e-6, tracker_std_per_m=0.0)
 
 
-def lab_recording(true, reg, poses=10, rate=50.0, tracker_rate=200.0, fine=4, seed=0):
+def lab_recording(true, reg, poses=10, rate=50.0, tracker_rate=200.0, fine=4, seed=0,
+                  faults=True):
     """Encoders at ``rate`` and tracker readings at its own rate and clock (see the module)."""
     model = KinetostaticModel(true)
     wp, _ = calibration_pose_waypoints(model, poses, seed, rate * fine, 0.3, 0.8)
@@ -46,8 +47,10 @@ def lab_recording(true, reg, poses=10, rate=50.0, tracker_rate=200.0, fine=4, se
     seen = np.stack([np.interp(t_of, t_fine, fine_truth.poses[:, c]) for c in range(6)], axis=1)
     y, _ = predict_tracker(seen, reg)
     y += rng.normal(0.0, NOISE.tracker_std, y.shape)
-    y[[60, 300]] += [0.005, -0.003, 0.002]                         # two glitches
-    keep = ~((t_of > 2.0) & (t_of < 2.3))                          # a dropout of 0.3 s
+    keep = np.ones(len(tau), dtype=bool)
+    if faults:
+        y[[60, 300]] += [0.005, -0.003, 0.002]                     # two glitches
+        keep = ~((t_of > 2.0) & (t_of < 2.3))                      # a dropout of 0.3 s
     samples = TrackerSamples.from_readings(tau[keep], y[keep], np.zeros((keep.sum(), 4)))
     meas = Measurements(positions, np.full((len(t), 6), np.nan), stamps=t)
     # the readings at the encoder stamps (tracker frame): for the data checks only
@@ -103,3 +106,40 @@ def test_the_gauge_is_fixed_by_the_priors_and_reported(fitted):
     expected = R @ TRUE_REGISTRATION.base_from_tracker[:3] + t
     fitted_position = np.array(result.registration['base_from_tracker'][:3])
     assert np.abs(fitted_position - expected).max() < 1e-3, (fitted_position - expected)
+
+
+def test_lab_residual_jacobians_match_finite_differences():
+    # the block's state and registration (frame, target, clock) columns against central
+    # differences of its own residuals, on a short recording without faults
+    from cdpr_fk.calibration_lab import LabTrackerResiduals
+    from cdpr_fk.registration import pose_jacobian
+    true = perturbed_robot(load_robot(packaged_robot_path('craft_like_4c')), DEFAULT_TOLERANCES,
+                           seed=3)
+    meas, samples, truth = lab_recording(true, TRUE_REGISTRATION, poses=3, faults=False)
+    lab = LabTracker(samples, TRUE_REGISTRATION, tuple(GROUPS), position_only=True)
+    block = LabTrackerResiduals(lab, meas, NOISE, 0, len(lab.names))
+    X = np.concatenate([truth.poses, truth.tensions], axis=1)
+    X[:, 3:6] += 0.01
+    theta = TRUE_REGISTRATION.vector(lab.names)
+    r, A, B = block.evaluate(theta, true, X, True, True)
+    inner = slice(2, len(X) - 2)            # a member at the span's ends flips with the clock
+    # the pose columns are cdpr_fk.registration.pose_jacobian's, scaled
+    scale = np.abs(A[:, 0, 0] / TRUE_REGISTRATION.rotation.T[0, 0])
+    np.testing.assert_allclose(A[:, :, :6], scale[:, None, None] * pose_jacobian(
+        X[:, :6], TRUE_REGISTRATION), rtol=1e-9, atol=1e-9 * np.abs(A).max())
+
+    def residuals(th, states):
+        return block.evaluate(th, true, states, False, False)[0][inner]
+    for j in range(6):
+        h = 1e-7
+        dx = np.zeros_like(X)
+        dx[:, j] = h
+        fd = (residuals(theta, X + dx) - residuals(theta, X - dx)) / (2 * h)
+        np.testing.assert_allclose(A[inner, :, j], fd, rtol=1e-5, atol=1e-5 * np.abs(fd).max())
+    for j, name in enumerate(lab.names):
+        h = 1e-3 if name == 'clock_drift' else 1e-7
+        dt = np.zeros_like(theta)
+        dt[j] = h
+        fd = (residuals(theta + dt, X) - residuals(theta - dt, X)) / (2 * h)
+        np.testing.assert_allclose(B[inner, :, j], fd, rtol=1e-4, atol=1e-4 * np.abs(fd).max(),
+                                   err_msg=name)

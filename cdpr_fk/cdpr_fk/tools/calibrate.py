@@ -87,8 +87,12 @@ def parse_args(argv=None):
                     help='tracker clock minus encoder clock at the first encoder stamp, s: '
                     'estimated with the drift, or given (default: the same clock)')
     ap.add_argument('--clock-drift', type=float, default=0.0, metavar='PPM',
-                    help='with a given --clock-offset: the tracker clock\'s drift, ppm '
+                    help='with a given --clock-offset: the drift of the tracker clock, ppm '
                     '(default 0)')
+    ap.add_argument('--moving-samples', type=int, default=1000,
+                    help='with --clock-offset estimate and hold averaging: also fit up to this '
+                    'many samples between the holds (the clock is seen only in motion; they '
+                    'must be quasi-static), default 1000')
     ap.add_argument('--no-tracker', action='store_true',
                     help='self-calibrate from encoders with load cells and/or an IMU (gravity)')
     ap.add_argument('--no-load-cells', action='store_true', help='ignore load-cell messages')
@@ -175,7 +179,9 @@ def _fit(args, nominal, priors):
         settle = None if args.no_settling_trim else (
             noise.tracker_std + noise.tracker_std_per_m * 3.0, noise.load_cell_std,
             noise.imu_std)
-        holds, hold_info = cal.average_holds(raw, tol, args.hold_min_samples, settle)
+        moving = args.moving_samples if lab is not None and any(
+            g.startswith('clock') for g in lab.estimate) else 0
+        holds, hold_info = cal.average_holds(raw, tol, args.hold_min_samples, settle, moving)
         if holds is not None:
             meas = holds
     names = _names(nominal, args.parameters, meas, not args.no_tracker)
@@ -195,7 +201,7 @@ def _fit(args, nominal, priors):
         vmeas, _, vlab = measurements_from_bag(args.validation_bag, nominal, args, False)
         if lab is not None:
             from cdpr_fk.tools.calibrate_output import lab_validation
-            validation = lab_validation(nominal, result, vmeas, vlab, noise)
+            validation = lab_validation(nominal, result, vmeas, vlab)
         elif args.no_tracker:
             from cdpr_fk.tools.calibrate_output import held_out_summary
             validation = held_out_summary(nominal, result.robot, vmeas, noise)

@@ -305,7 +305,7 @@ def lab_options(args, reference: float):
 
 
 def lab_tracker(args, reference, stamps, positions, quaternions):
-    """The :class:`cdpr_fk.calibration.LabTracker` of the options, or None (base-frame tracker)."""
+    """Return the :class:`cdpr_fk.calibration.LabTracker` of the options (None: base frame)."""
     from cdpr_fk.calibration import LabTracker
     from cdpr_fk.registration_interpolation import TrackerSamples
     options = lab_options(args, reference)

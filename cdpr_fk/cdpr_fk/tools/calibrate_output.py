@@ -74,12 +74,11 @@ def summary(args, result, raw_info, hold_info, meas, fit_time, fk_fit, validatio
     }
 
 
-def lab_validation(nominal, result, meas, lab, noise) -> dict:
+def lab_validation(nominal, result, meas, lab) -> dict:
     """Return the lab validation (:func:`cdpr_fk.calibration_lab.validate_lab`) with its lines."""
     from cdpr_fk.calibration_lab import validate_lab
     reg = result.registration
-    out = validate_lab(nominal, result.robot, reg['registration'], reg['estimated'], meas, lab,
-                       noise)
+    out = validate_lab(nominal, result.robot, reg['registration'], reg['estimated'], meas, lab)
 
     def stat(entry, key):
         return (entry['position_error_mm'] or {}).get(key, float('nan'))
