@@ -50,6 +50,7 @@ def lab(tmp_path_factory):
                  '--report-dir', str(d / 'report'), '--quiet'])
     assert code == 0
     report = json.loads((d / 'report' / 'calibration.json').read_text())
+    report['report_dir'] = d / 'report'
     truth = yaml.safe_load((RECORDINGS / 'craft_like_4c_lab_calibration.yaml').read_text())
     return (report, load_robot(d / 'calibrated.yaml'),
             load_robot(RECORDINGS / 'craft_like_4c_lab_calibration_true_robot.yaml'),
@@ -62,6 +63,9 @@ def test_held_out_tracker_readings_and_clock(lab):
     print(json.dumps({'validation': held, 'registration': report['registration']}))
     assert held['position_error_mm']['mean'] <= 0.05 and held['position_error_mm']['max'] <= 0.15
     assert held['outliers'] > 0 and held['dropouts'] > 0
+    params = (report['report_dir'] / 'compare_node_registration.yaml').read_text()
+    assert 'registration.base_from_tracker' in yaml.safe_load(params)['cdpr_compare'][
+        'ros__parameters']
     reg = report['registration']
     assert reg['position_only'] and reg['outliers'] > 0 and reg['dropouts'] > 0
     std = dict(zip(reg['names'], reg['std']))

@@ -258,6 +258,9 @@ def run(args) -> int:
         summary = output.summary(args, result, raw_info, hold_info, meas, fit_time, fk_fit,
                                  validation)
         (report_dir / 'calibration.json').write_text(json.dumps(summary, indent=2))
+        if result.registration is not None:
+            (report_dir / 'compare_node_registration.yaml').write_text(
+                output.compare_node_parameters(result))
         output.figures(report_dir, result, before, after)
     _print_summary(args, result, raw_info, fit_time, fk_fit, validation)
     return 0

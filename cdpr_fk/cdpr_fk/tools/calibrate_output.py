@@ -74,6 +74,27 @@ def summary(args, result, raw_info, hold_info, meas, fit_time, fk_fit, validatio
     }
 
 
+def compare_node_parameters(result) -> str:
+    """
+    Return a ROS 2 parameters file for compare_node with the fitted registration.
+
+    The frame and the target carry over to other recordings; the clock is this
+    recording's (another one's is its own: estimate it there, ``registration.estimate:
+    clock_offset,clock_drift``).
+    """
+    import yaml
+    reg = result.registration['registration']
+    params = {'registration.base_from_tracker': [float(v) for v in reg.base_from_tracker],
+              'registration.target_offset': [float(v) for v in reg.target_offset],
+              'registration.clock_offset': float(reg.clock_offset),
+              'registration.clock_drift': float(reg.clock_drift_ppm)}
+    return ('# compare_node parameters from cdpr_calibrate (the clock is that of the\n'
+            '# calibration recording; for another recording add registration.estimate:\n'
+            '# clock_offset,clock_drift)\n'
+            + yaml.safe_dump({'cdpr_compare': {'ros__parameters': params}},
+                             default_flow_style=None, sort_keys=False))
+
+
 def lab_validation(nominal, result, meas, lab) -> dict:
     """Return the lab validation (:func:`cdpr_fk.calibration_lab.validate_lab`) with its lines."""
     from cdpr_fk.calibration_lab import validate_lab
