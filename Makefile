@@ -61,6 +61,13 @@ calibrate-demo: kernels
 	  --no-tracker --load-cell-std 0.5 --imu-std 0.02 \
 	  --out reports/calibration_demo/uacdpr_like_4c_self_calibrated.yaml \
 	  --report-dir reports/calibration_demo/no_tracker
+	$(VENV)/bin/cdpr_calibrate --robot cdpr_fk/cdpr_fk/robots/craft_like_4c.yaml \
+	  --bag recordings/craft_like_4c_lab_calibration.mcap \
+	  --validation-bag recordings/craft_like_4c_lab_validation.mcap \
+	  --tracker-registration estimate --target-offset estimate --clock-offset estimate \
+	  --tracker-std 5e-6 --tracker-std-per-m 2.5e-6 \
+	  --out reports/calibration_demo/craft_like_4c_lab_calibrated.yaml \
+	  --report-dir reports/calibration_demo/lab
 
 bench-calibration: kernels
 	$(PY) bench/calibration.py
