@@ -27,7 +27,10 @@ def skew(v: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+# Compiled at its first call in each process, not cached on disk: the install-time warm-up
+# (cdpr_fk.warmup) compiles the per-message kernels, and an uncompiled disk-cached kernel
+# here would make fk_node report a missing cache. Calibration only: ~1 s once per run.
+@njit
 def _batch_pulley_states(d, params, out):
     """:func:`cdpr_fk.kinetostatics.pulley_states` for N samples: d (N, m, 3) -> out (N, m, 12)."""
     for k in range(d.shape[0]):

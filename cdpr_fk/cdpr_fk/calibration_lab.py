@@ -96,7 +96,10 @@ class LabTracker:
         return np.array(out, dtype=float)
 
 
-@njit(cache=True)
+# Compiled at its first call in each process, not cached on disk: the install-time warm-up
+# (cdpr_fk.warmup) compiles the per-message kernels, and an uncompiled disk-cached kernel
+# here would make fk_node report a missing cache. Calibration only: ~1 s once per run.
+@njit
 def _pose_terms_into(angles, d, R, D, E):
     """
     Per pose (N): R (3, 3), D (3, 3) with column a = dR/d angle_a d, E the angular-velocity map.

@@ -157,7 +157,10 @@ class LoadCellResiduals:
         return int(self.mask.sum())
 
 
-@njit(cache=True)
+# Compiled at its first call in each process, not cached on disk: the install-time warm-up
+# (cdpr_fk.warmup) compiles the per-message kernels, and an uncompiled disk-cached kernel
+# here would make fk_node report a missing cache. Calibration only: ~1 s once per run.
+@njit
 def _batch_up_in_imu(angles, R_mount, up, jac):
     """Up vector in the IMU frame (N, 3) and its angle Jacobian (N, 3, 3) for N poses."""
     R = np.empty((3, 3))
