@@ -327,6 +327,21 @@ def detect_position_only(nominal, meas: Measurements, lab: LabTracker, notes: li
     return lab
 
 
+def _nearest_finite_rows(poses: np.ndarray, stamps: np.ndarray, notes: list) -> np.ndarray:
+    """Return ``poses`` (N, 6) with each non-finite row replaced by the nearest finite one in ``stamps`` (N,) s."""
+    bad = ~np.isfinite(poses).all(axis=1)
+    if not bad.any() or bad.all():
+        return poses
+    good = np.flatnonzero(~bad)
+    t = np.asarray(stamps, dtype=float)
+    nearest = good[np.abs(t[bad][:, None] - t[good][None, :]).argmin(axis=1)]
+    poses = poses.copy()
+    poses[bad] = poses[nearest]
+    notes.append(f'start: {int(bad.sum())} samples with neither a tracker reading nor a stable '
+                 'nominal FK pose start from the nearest sample in time')
+    return poses
+
+
 def lab_start(nominal, meas: Measurements, lab: LabTracker, noise, notes: list, theta0):
     """
     Start of a joint fit with a lab tracker: (lab with the start registration, X, theta0).
@@ -343,6 +358,9 @@ def lab_start(nominal, meas: Measurements, lab: LabTracker, noise, notes: list, 
     poses = base_frame_poses(lab, reg, meas.stamps, fk)
     missing = ~np.isfinite(poses).all(axis=1)
     poses[missing] = fk[missing]
+    # A tracker dropout where the nominal robot has no stable equilibrium
+    # either (the gate refuses it): start from the nearest sample in time.
+    poses = _nearest_finite_rows(poses, meas.stamps, notes)
     if lab.position_only:
         poses[:, 3:] = np.nan            # orientations from FK at the tracker position
     X = initial_states(nominal, dataclasses.replace(meas, tracker_poses=poses))

@@ -196,7 +196,10 @@ def test_topic_mapping(tmp_path, spiral_messages, capsys):
     robot = robot_file(SPIRAL)
     moved = write_rosbags_bag(tmp_path / 'moved', _renamed(spiral_messages, {
         '/cdpr/joint_states': '/encoders', '/cdpr/gravity_wrench': '/estimator/wrench'}))
-    plain = output_rows(read_output(batch(tmp_path, SPIRAL, robot, name='plain'))[0])[:12]
+    # the load cells are fused (h7), so the reference reads them too
+    plain = output_rows(read_output(batch(
+        tmp_path, SPIRAL, robot, '--topic', 'measured_tensions:=/load_cells/tensions',
+        name='plain'))[0])[:12]
     capsys.readouterr()
     out = batch(tmp_path, moved, robot, '--topic', 'joint_states:=/encoders',
                 '--topic', 'gravity_wrench:=/estimator/wrench',
