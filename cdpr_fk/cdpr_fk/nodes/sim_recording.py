@@ -38,6 +38,7 @@ from pathlib import Path
 import shlex
 import sys
 
+from cdpr_fk.nodes import sim_dynamic
 import numpy as np
 import yaml
 
@@ -394,6 +395,7 @@ def parse_args(argv=None):
                     help='calibration-poses: number of random static poses (default 40)')
     ap.add_argument('--out', required=True, help='output .mcap path')
     sim_sensors.add_arguments(ap)
+    sim_dynamic.add_arguments(ap)
     return ap.parse_args(argv)
 
 
@@ -457,6 +459,8 @@ def main(argv=None) -> int:
     command = 'cdpr_sim ' + ' '.join(shlex.quote(a) for a in argv_list)
     if sim_sensors.requested(args):
         return sim_sensors.main(args, robot, noise, tolerances, command)
+    if args.dynamics:
+        return sim_dynamic.run(args, robot, noise, command)
     try:
         side = generate(robot, path=args.path, protocol=args.protocol, rate=args.rate,
                         seed=args.seed, noise=noise, out=args.out, n=args.n, speed=args.speed,
