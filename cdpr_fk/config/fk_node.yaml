@@ -67,6 +67,39 @@
     # platform.inertia, else static). Read at start only. Default auto.
     dynamics:
       model: auto
+      # --- rigid_body estimator (docs/dynamics_estimator.md); live parameters.
+      # White linear / angular acceleration noise of the process model: what the
+      # model does not know (forces, inertia and damping errors), square roots of
+      # the spectral densities (m/s^2/sqrt(Hz), rad/s^2/sqrt(Hz)). Defaults 0.01, 0.1.
+      process_noise_linear: 0.01
+      process_noise_angular: 0.1
+      # The model's error in predicting the specific force at the IMU (m/s^2),
+      # added in quadrature to the IMU noise of each component. Default 0.15.
+      model_accel_std: 0.15
+      # Seed prior beyond the static solution's own covariance: [position (m),
+      # rotation (rad)] and [velocity (m/s), angular velocity (rad/s)] standard
+      # deviations (the platform may already swing). Defaults [0.005, 0.02], [0.1, 1.0].
+      initial_pose_std: [0.005, 0.02]
+      initial_twist_std: [0.1, 1.0]
+      # Longest integration sub-step between two stamps (s). Default 1.0e-3.
+      max_step: 1.0e-3
+      # Age after which the model Jacobian is evaluated again (s; 0 = at every
+      # sub-step; slopes and predicted measurements always are). Default 4.0e-3.
+      jacobian_interval: 4.0e-3
+      # A joint_states gap longer than this re-seeds from the static solution
+      # instead of being integrated (s). Default 0.5.
+      max_gap: 0.5
+      # Without an active IMU and with the winches still (every undeformed length
+      # within still_tolerance (m) for rest_delay (s)), a swing of the estimate
+      # decays with rest_time_constant (s; 0 = never): the damping a real platform
+      # has beyond the robot file's. Defaults 10.0, 2.0, 1.0e-5.
+      rest_time_constant: 10.0
+      rest_delay: 2.0
+      still_tolerance: 1.0e-5
+      # An imu or measured_tensions sample whose normalized innovation squared per
+      # row exceeds this is not fused (counted gated); 0 = fuse every sample.
+      # Default 0.0.
+      innovation_gate: 0.0
 
     # Configure and activate the (lifecycle) node at start (bool). false = start
     # unconfigured and wait for ~/change_state (configure, activate). Default true.

@@ -262,6 +262,61 @@ class FkConfig:
         'An imu or measured_tensions sample older than this, relative to the joint_states '
         'stamp being solved, is not used (counted stale)', low=0.0, high=1e6, low_open=True)
 
+    # --- rigid_body estimator (dynamics.model rigid_body; docs/dynamics_estimator.md)
+    dynamics_process_noise_linear: float = _p(
+        'dynamics.process_noise_linear', 0.01, DOUBLE, 'm/s^2/sqrt(Hz)',
+        'rigid_body: white linear-acceleration noise of the process model (what the model '
+        'does not know: forces, inertia and damping errors), square root of its spectral '
+        'density', low=0.0, high=1e4, low_open=True)
+    dynamics_process_noise_angular: float = _p(
+        'dynamics.process_noise_angular', 0.1, DOUBLE, 'rad/s^2/sqrt(Hz)',
+        'rigid_body: white angular-acceleration noise of the process model, square root of '
+        'its spectral density', low=0.0, high=1e5, low_open=True)
+    dynamics_model_accel_std: float = _p(
+        'dynamics.model_accel_std', 0.15, DOUBLE, 'm/s^2',
+        "rigid_body: the model's error in predicting the specific force at the imu "
+        '(tensions, inertia), added in quadrature to the imu noise of each component',
+        low=0.0, high=1e3)
+    dynamics_initial_pose_std: tuple = _p(
+        'dynamics.initial_pose_std', (0.005, 0.02), DOUBLE_ARRAY, 'm, rad',
+        'rigid_body: [position, rotation] standard deviation of the seed beyond the static '
+        "solution's own (how far a platform that already swings may be from it)",
+        low=0.0, sizes=(2,))
+    dynamics_initial_twist_std: tuple = _p(
+        'dynamics.initial_twist_std', (0.1, 1.0), DOUBLE_ARRAY, 'm/s, rad/s',
+        'rigid_body: [velocity, angular velocity] standard deviation of the seed (its twist '
+        'is zero)', low=0.0, sizes=(2,))
+    dynamics_max_step: float = _p(
+        'dynamics.max_step', 1e-3, DOUBLE, 's',
+        'rigid_body: longest integration sub-step between two stamps', low=1e-5, high=0.1)
+    dynamics_jacobian_interval: float = _p(
+        'dynamics.jacobian_interval', 0.004, DOUBLE, 's',
+        'rigid_body: the model Jacobian (covariance propagation, measurement matrices) is '
+        'evaluated again once this old; slopes and predicted measurements always are; '
+        '0 = at every sub-step', low=0.0, high=1.0)
+    dynamics_max_gap: float = _p(
+        'dynamics.max_gap', 0.5, DOUBLE, 's',
+        'rigid_body: a joint_states gap longer than this re-seeds from the static solution '
+        'instead of being integrated', low=0.0, high=60.0, low_open=True)
+    dynamics_rest_time_constant: float = _p(
+        'dynamics.rest_time_constant', 10.0, DOUBLE, 's',
+        'rigid_body: without an active imu and with the winches still, a swing of the '
+        'estimate decays with this time constant (damping beyond the robot file); 0 = never',
+        low=0.0, high=1e6)
+    dynamics_rest_delay: float = _p(
+        'dynamics.rest_delay', 2.0, DOUBLE, 's',
+        'rigid_body: the winches count as still once their lengths stayed within '
+        'dynamics.still_tolerance for this long', low=0.0, high=1e6)
+    dynamics_still_tolerance: float = _p(
+        'dynamics.still_tolerance', 1e-5, DOUBLE, 'm',
+        'rigid_body: largest change of any undeformed length that still counts as still',
+        low=0.0, high=1.0)
+    dynamics_innovation_gate: float = _p(
+        'dynamics.innovation_gate', 0.0, DOUBLE, 'dimensionless',
+        'rigid_body: an imu or measured_tensions sample whose normalized innovation squared '
+        'per row exceeds this is not fused (counted gated); 0 = fuse every sample',
+        low=0.0, high=1e12)
+
     @classmethod
     def from_values(cls, values: Mapping[str, Any] | None = None) -> 'FkConfig':
         """
