@@ -129,6 +129,7 @@ class Estimator(Protocol):
 #: ``dynamics.model`` name -> ``'module:Class'`` of the estimator that runs it.
 ESTIMATORS: dict[str, str] = {
     'static': 'cdpr_fk.static_estimator:StaticEstimator',
+    'rigid_body': 'cdpr_fk.rigid_body_estimator:RigidBodyEstimator',
 }
 
 

@@ -85,12 +85,15 @@ def test_covariance_only_when_asked_for():
 
 def test_dynamics_model_resolution_and_registry(monkeypatch):
     assert resolve_dynamics_model('static', ROBOT)[0] == 'static'
-    name, why = resolve_dynamics_model('auto', ROBOT)
-    assert name == 'static' and 'not available' in why
-    with pytest.raises(ConfigError, match=r'dynamics.model.*rigid_body.*not available'):
-        resolve_dynamics_model('rigid_body', ROBOT)
-    with pytest.raises(ConfigError, match='dynamics.model'):
-        FkProcessor(ROBOT, dynamics_model='rigid_body')
+    # a build without the rigid_body estimator
+    with monkeypatch.context() as mp:
+        mp.delitem(est_mod.ESTIMATORS, 'rigid_body')
+        name, why = resolve_dynamics_model('auto', ROBOT)
+        assert name == 'static' and 'not available' in why
+        with pytest.raises(ConfigError, match=r'dynamics.model.*rigid_body.*not available'):
+            resolve_dynamics_model('rigid_body', ROBOT)
+        with pytest.raises(ConfigError, match='dynamics.model'):
+            FkProcessor(ROBOT, dynamics_model='rigid_body')
     # a registered rigid_body estimator: auto takes it for a robot with platform.inertia only
     monkeypatch.setitem(est_mod.ESTIMATORS, 'rigid_body', 'cdpr_fk.static_estimator:'
                                                           'StaticEstimator')

@@ -228,7 +228,9 @@ class FkProcessor:
         cv.tensions_to_joint_state(self.cable_names, est.tensions, est.elongated, stamp,
                                    out=self.tension_msg)
         cov = est.pose_covariance
-        self.covariance_ok = cov is not None
+        # a rigid_body estimate always has its covariance (the odometry carries it);
+        # platform_pose_with_covariance only while somebody subscribes
+        self.covariance_ok = cov is not None and self.want_covariance
         if self.covariance_ok:
             cv.covariance_to_message(cov, self.pose_cov_msg)
         elif self.want_covariance:
