@@ -154,8 +154,13 @@ class RigidBodyEstimator:
         except NoInertia as exc:
             raise ConfigError(f'parameter dynamics.model: {exc}') from None
         m = self.num_cables = robot.num_cables
-        self.mount = (imu_mount_parameters(robot.imu) if robot.imu is not None
-                      else np.zeros(0))
+        # writable contiguous copies: one compiled signature whatever flags the model's have
+        # (a read-only array is another numba type, compiled again on first use)
+        self._params = np.array(self.dynamics.params, dtype=float, order='C')
+        self._body = np.array(self.dynamics.body, dtype=float)
+        self._damping = np.array(self.dynamics.damping, dtype=float)
+        self.mount = np.array(imu_mount_parameters(robot.imu) if robot.imu is not None
+                              else np.zeros(0), dtype=float)
         self.want_covariance = True
         self.failed: Counter[str] = Counter()
         self.last_error = ''
@@ -230,29 +235,7 @@ class RigidBodyEstimator:
         self.static.warm_up()
         from .dynamics import warm_up
         warm_up(self.robot)
-        x = np.zeros(12)
-        pose = np.concatenate([self.dynamics.params[:-1, :2].mean(axis=0), [1.0, 0, 0, 0]])
-        x[:6] = pose
-        la = self.model.elongated_lengths(pose) * 0.999
-        P = np.eye(12) * 1e-6
-        m = self.num_cables
-        imu, ten = _SampleBuffer(2, (6,), (6, 6), (2,)), _SampleBuffer(2, (m,), (m,))
-        imu.slot(1)
-        imu.mask[0] = (1, 1)
-        imu.cov[0] = np.eye(6)
-        ten.slot(1)
-        ten.cov[0] = 1.0
-        for rest in (False, True):
-            rbf.run_interval(x, P, 0, 1_000_000, la, la, rest, self._settings,
-                             self.dynamics.params, self.dynamics.body, self.dynamics.damping,
-                             self.mount, imu.stamps, imu.z, imu.cov, imu.mask, imu.count,
-                             ten.stamps, ten.z, ten.cov, ten.count, np.zeros(rbf.STATS_SIZE),
-                             np.zeros(12), np.zeros((12, 12 + m)), np.zeros(1), False,
-                             np.zeros(m),
-                             rbf.FilterWork(m).work, np.zeros((1, 1)))
-        rbf.outputs_into(x, P, np.zeros(12), self.dynamics.params, np.zeros(6), np.zeros(m),
-                         np.zeros(6), np.zeros(6), np.zeros((6, 6)), np.zeros((6, 6)),
-                         np.zeros(300))
+        warm_up_kernels(self.robot)
         return time.perf_counter() - started
 
     # ------------------------------------------------------------- inputs
@@ -319,18 +302,17 @@ class RigidBodyEstimator:
         return self._publish()
 
     def _run(self, stamp_ns, la0, la1, rest: bool) -> int:
-        imu, ten, d = self._imu, self._ten, self.dynamics
+        imu, ten = self._imu, self._ten
         stats = self._stats
         before_imu, before_ten = stats[rbf.STAT_IMU_USED], stats[rbf.STAT_TENSIONS_USED]
         nis_imu, nis_ten = stats[rbf.STAT_IMU_NIS], stats[rbf.STAT_TENSIONS_NIS]
         with np.errstate(all='ignore'):
             status, imu.count, ten.count = rbf.run_interval(
                 self.state, self.covariance, self._t_ns, stamp_ns, la0, la1, rest,
-                self._settings, d.params, d.body, d.damping, self.mount, imu.stamps, imu.z,
-                imu.cov, imu.mask, imu.count, ten.stamps, ten.z, ten.cov, ten.count, stats,
+                self._settings, self._params, self._body, self._damping, self.mount, imu.stamps,
+                imu.z, imu.cov, imu.mask, imu.count, ten.stamps, ten.z, ten.cov, ten.count, stats,
                 self._k1, self._A, self._jacobian_age, self._have_k1, self.tensions,
-                self._work.work,
-                self._work.dummy)
+                self._work.work, self._work.dummy)
         self._have_k1 = True
         self._running_nis('imu', stats[rbf.STAT_IMU_USED] - before_imu,
                           stats[rbf.STAT_IMU_NIS] - nis_imu)
@@ -358,7 +340,7 @@ class RigidBodyEstimator:
 
     def _publish(self) -> str:
         with np.errstate(all='ignore'):
-            rbf.outputs_into(self.state, self.covariance, self._k1, self.dynamics.params,
+            rbf.outputs_into(self.state, self.covariance, self._k1, self._params,
                              self.pose, self.elongated, self.acceleration, self._twist,
                              self._pose_cov, self._twist_cov, self._out_work)
         self.twist = self._twist
@@ -466,3 +448,44 @@ class RigidBodyEstimator:
             values.append((f're-seeds {reason}', str(self.reseeds.get(reason, 0))))
         values += [(f'failed {status}', str(n)) for status, n in sorted(self.failed.items())]
         return values
+
+
+def warm_up_kernels(robot=None) -> None:
+    """
+    Compile (or load from numba's cache) the filter kernels of :mod:`cdpr_fk.rigid_body_filter`.
+
+    The compiled signature does not depend on the robot (writable float64
+    arrays, as the estimator passes them); ``robot`` defaults to the
+    packaged craft_like_4c_dynamic.
+    """
+    from .dynamics import RigidBodyModel
+    from .robot import load_robot, packaged_robot_path
+    from .sensors import imu_mount_parameters
+    if robot is None:
+        robot = load_robot(packaged_robot_path('craft_like_4c_dynamic'))
+    model = RigidBodyModel(robot)
+    m = model.num_cables
+    params, body = np.array(model.params), np.array(model.body)
+    damping = np.array(model.damping)
+    mount = np.array(imu_mount_parameters(robot.imu) if robot.imu is not None else np.zeros(0))
+    x = np.zeros(12)
+    x[:6] = np.concatenate([params[:-1, :2].mean(axis=0), [1.0, 0.0, 0.0, 0.0]])
+    la = model.kinetostatics.elongated_lengths(x[:6]) * 0.999
+    imu, ten = _SampleBuffer(2, (6,), (6, 6), (2,)), _SampleBuffer(2, (m,), (m,))
+    imu.slot(1)
+    imu.mask[0] = (1, 1)
+    imu.cov[0] = np.eye(6)
+    ten.slot(1)
+    ten.cov[0] = 1.0
+    settings = np.zeros(rbf.SETTINGS_SIZE)
+    settings[rbf.SET_MAX_STEP] = 1e-3
+    for rest in (False, True):
+        with np.errstate(all='ignore'):
+            rbf.run_interval(x, np.eye(12) * 1e-6, 0, 1_000_000, la, la, rest, settings, params,
+                             body, damping, mount, imu.stamps, imu.z, imu.cov, imu.mask,
+                             imu.count, ten.stamps, ten.z, ten.cov, ten.count,
+                             np.zeros(rbf.STATS_SIZE), np.zeros(12), np.zeros((12, 12 + m)),
+                             np.zeros(1), False, np.zeros(m), rbf.FilterWork(m).work,
+                             np.zeros((1, 1)))
+    rbf.outputs_into(x, np.eye(12), np.zeros(12), params, np.zeros(6), np.zeros(m), np.zeros(6),
+                     np.zeros(6), np.zeros((6, 6)), np.zeros((6, 6)), np.zeros(300))
