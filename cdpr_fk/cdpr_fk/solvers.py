@@ -485,4 +485,6 @@ def warm_up(model: KinetostaticModel | None = None) -> float:
     sensors.up_in_imu_jacobian(pose[3:6], np.eye(3))
     sensors.tilt_angles(np.array([0.0, 0.0, 9.81]))
     dynamics.warm_up()
+    from .rigid_body_estimator import warm_up_kernels     # the rigid_body estimator's filter
+    warm_up_kernels()
     return time.perf_counter() - started
