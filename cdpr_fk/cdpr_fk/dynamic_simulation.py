@@ -156,14 +156,8 @@ def _rk4_run(state, t0, h, n_out, stride, breaks, coeffs, params, body, damping,
     geometry went degenerate (first seen), 0 if none.
     """
     m = damping.shape[0]
-    x = work[0:12]
-    k1 = work[12:24]
-    k2 = work[24:36]
-    k3 = work[36:48]
-    k4 = work[48:60]
-    y = work[60:72]
-    la = work[72:72 + m]
-    ten = work[72 + m:72 + 2 * m]
+    x, k1, k2, k3 = work[0:12], work[12:24], work[24:36], work[36:48]
+    k4, y, la, ten = work[48:60], work[60:72], work[72:72 + m], work[72 + m:72 + 2 * m]
     kw = work[72 + 2 * m:]
     dummy = np.empty((1, 1))
     x[:] = state
@@ -473,15 +467,3 @@ def load_length_history(path, cable_names) -> tuple[np.ndarray, np.ndarray]:
         raise LengthHistoryError(f'{path}: cable {cable_names[k]}: lengths must be finite '
                                  'and > 0 m')
     return times, lengths
-
-
-def warm_up() -> None:
-    """Compile (or load from numba's cache) the rigid-body, IMU and simulator kernels."""
-    from .dynamics import warm_up as warm_up_model
-    from .robot import load_robot, packaged_robot_path
-    warm_up_model()
-    model = RigidBodyModel(load_robot(packaged_robot_path('craft_like_4c_dynamic')))
-    pose = np.concatenate([model.params[:-1, :2].mean(axis=0), [1.0, 0.0, 0.0, 0.0]])
-    lengths = model.kinetostatics.elongated_lengths(pose) * 0.999
-    simulate(model, LengthInput.from_samples([0.0, 0.01, 0.02], np.tile(lengths, (3, 1))),
-             np.concatenate([pose, np.zeros(6)]), 0.002)

@@ -38,10 +38,10 @@ from pathlib import Path
 import shlex
 import sys
 
-from cdpr_fk.nodes import sim_dynamic
 import numpy as np
 import yaml
 
+from . import sim_dynamic
 from . import sim_sensors
 
 PATHS = ('spiral', 'spiral-dense', 'static-poses', 'calibration-poses')
@@ -394,8 +394,8 @@ def parse_args(argv=None):
     ap.add_argument('--poses', type=int, default=40,
                     help='calibration-poses: number of random static poses (default 40)')
     ap.add_argument('--out', required=True, help='output .mcap path')
-    sim_sensors.add_arguments(ap)
     sim_dynamic.add_arguments(ap)
+    sim_sensors.add_arguments(ap)
     return ap.parse_args(argv)
 
 
@@ -457,10 +457,10 @@ def main(argv=None) -> int:
                   file=sys.stderr)
             return 1
     command = 'cdpr_sim ' + ' '.join(shlex.quote(a) for a in argv_list)
-    if sim_sensors.requested(args):
-        return sim_sensors.main(args, robot, noise, tolerances, command)
     if args.dynamics:
         return sim_dynamic.run(args, robot, noise, command)
+    if sim_sensors.requested(args):
+        return sim_sensors.main(args, robot, noise, tolerances, command)
     try:
         side = generate(robot, path=args.path, protocol=args.protocol, rate=args.rate,
                         seed=args.seed, noise=noise, out=args.out, n=args.n, speed=args.speed,
