@@ -327,6 +327,8 @@ class FkNode(VisualizationMixin, LifecycleNode):
 
     def _handle_joint_state(self, msg: JointState) -> None:
         processor = self.processor
+        if processor.estimator.provides_twist:
+            self._take_fused_inputs()
         out = processor.handle_joint_state(msg)
         if out is not None:
             self.pose_pub.publish(out[0])
@@ -335,6 +337,26 @@ class FkNode(VisualizationMixin, LifecycleNode):
                 self.pose_cov_pub.publish(processor.pose_cov_msg)
             if processor.odometry_ok and self.odometry_pub is not None:
                 self.odometry_pub.publish(processor.odometry_msg)
+
+    def _take_fused_inputs(self) -> None:
+        """
+        Handle the imu / measured_tensions messages already queued, before a joint_states one.
+
+        The rigid_body estimator fuses a sample at its stamp only if it has it
+        when the encoder sample of a later stamp is processed; the executor
+        (and the joint_states drain above) would otherwise handle a burst of
+        joint_states first and the samples in between would come too late.
+        """
+        processor = self.processor
+        for sub, handler in ((self._imu_sub, processor.handle_imu),
+                             (self._tension_sub, processor.handle_tensions)):
+            handle = sub.handle
+            for _ in range(100):
+                with handle:
+                    taken = handle.take_message(sub.msg_type, False)
+                if taken is None:
+                    break
+                handler(taken[0])
 
     def _on_covariance_matched(self, info) -> None:
         if self.processor is not None:
