@@ -73,8 +73,9 @@ import numpy as np
 from . import rigid_body_filter as rbf
 from .estimator import ConfigError, LogFn, STATUS_OK
 
-#: Capacity of the IMU / load-cell sample buffers (samples between two encoder samples).
-BUFFER_CAPACITY = 256
+#: Capacity of the IMU / load-cell sample buffers: 2 s at 1 kHz (an input that runs ahead of
+#: joint_states, e.g. while the node catches up on a backlog, is still fused at its stamps).
+BUFFER_CAPACITY = 2000
 #: Re-seed reasons (diagnostics "re-seeds <reason>").
 RESEED_NON_FINITE = 'non_finite'
 RESEED_ALL_SLACK = 'all_cables_slack'
@@ -86,39 +87,52 @@ _EXPONENTIAL_WEIGHT = 0.01      # of the running mean of the normalized innovati
 
 
 class _SampleBuffer:
-    """Stamped samples between encoder messages (preallocated; the oldest dropped when full)."""
+    """
+    Stamped samples not yet fused: a preallocated ring (the oldest dropped when full).
 
-    def __init__(self, capacity: int, shape_z, shape_cov, shape_mask=None):
+    ``ring`` (int64) holds [head, count] at ``ring[offset:offset + 2]`` (the
+    filter kernel advances them as it fuses).
+    """
+
+    def __init__(self, capacity: int, shape_z, shape_cov, ring, offset: int, shape_mask=None):
         self.stamps = np.zeros(capacity, dtype=np.int64)
         self.z = np.zeros((capacity,) + shape_z)
         self.cov = np.zeros((capacity,) + shape_cov)
         self.mask = np.zeros((capacity,) + shape_mask, dtype=np.int64) if shape_mask else None
-        self.count = 0
+        self._ring, self._head, self._count = ring, offset, offset + 1
         self.overflow = 0
         self.received = 0
+
+    @property
+    def count(self) -> int:
+        """Return the number of pending samples."""
+        return int(self._ring[self._count])
+
+    @property
+    def newest(self) -> int:
+        """Return the index of the newest pending sample (count > 0)."""
+        return int((self._ring[self._head] + self._ring[self._count] - 1) % len(self.stamps))
 
     def slot(self, stamp_ns: int) -> int:
         """Return the index to fill for a new sample (dropping the oldest if full)."""
         self.received += 1
-        if self.count == len(self.stamps):
+        ring, capacity = self._ring, len(self.stamps)
+        if ring[self._count] == capacity:
             self.overflow += 1
-            for a in (self.stamps, self.z, self.cov) + ((self.mask,) if self.mask is not None
-                                                        else ()):
-                a[:-1] = a[1:]
-            self.count -= 1
-        k = self.count
+            ring[self._head] = (ring[self._head] + 1) % capacity
+            ring[self._count] -= 1
+        k = int((ring[self._head] + ring[self._count]) % capacity)
+        ring[self._count] += 1
         self.stamps[k] = stamp_ns
-        self.count += 1
         return k
 
-    def drop_before(self, stamp_ns: int) -> None:
-        """Forget the samples stamped before ``stamp_ns`` (a re-seed starts there)."""
-        keep = np.flatnonzero(self.stamps[:self.count] >= stamp_ns)
-        n = len(keep)
-        for a in (self.stamps, self.z, self.cov) + ((self.mask,) if self.mask is not None
-                                                    else ()):
-            a[:n] = a[keep]
-        self.count = n
+    def drop_before(self, stamp_ns: int | None) -> None:
+        """Forget the samples stamped before ``stamp_ns`` (all of them for None)."""
+        ring, capacity = self._ring, len(self.stamps)
+        while ring[self._count] > 0 and (stamp_ns is None
+                                         or self.stamps[ring[self._head]] < stamp_ns):
+            ring[self._head] = (ring[self._head] + 1) % capacity
+            ring[self._count] -= 1
 
 
 class RigidBodyEstimator:
@@ -179,8 +193,10 @@ class RigidBodyEstimator:
         self._work = rbf.FilterWork(m)
         self._settings = np.zeros(rbf.SETTINGS_SIZE)
         self._stats = np.zeros(rbf.STATS_SIZE)
-        self._imu = _SampleBuffer(BUFFER_CAPACITY, (6,), (6, 6), (2,))
-        self._ten = _SampleBuffer(BUFFER_CAPACITY, (m,), (m,))
+        # [imu head, imu count, load-cell head, load-cell count, last fused imu stamp]
+        self._ring = np.zeros(5, dtype=np.int64)
+        self._imu = _SampleBuffer(BUFFER_CAPACITY, (6,), (6, 6), self._ring, 0, (2,))
+        self._ten = _SampleBuffer(BUFFER_CAPACITY, (m,), (m,), self._ring, 2)
         # outputs
         self.pose = np.full(6, np.nan)
         self.tensions = np.full(m, np.nan)
@@ -224,6 +240,7 @@ class RigidBodyEstimator:
         self.initial_pose_std = tuple(config.dynamics_initial_pose_std)
         self.initial_twist_std = tuple(config.dynamics_initial_twist_std)
         self.max_gap_ns = int(round(config.dynamics_max_gap * 1e9))
+        self.max_age_ns = int(round(config.fusion_max_age * 1e9))
         self.rest_delay_ns = int(round(config.dynamics_rest_delay * 1e9))
         self.still_tolerance = config.dynamics_still_tolerance
         self.rest_time_constant = rest_tau
@@ -276,7 +293,7 @@ class RigidBodyEstimator:
     # ------------------------------------------------------------- per encoder sample
     def add_lengths(self, stamp_ns: int, lengths, wrench, imu=None, tensions=None) -> str:
         """Run the filter to ``stamp_ns``; 'ok' (outputs filled) or why nothing is published."""
-        self.imu_active = imu is not None
+        self.imu_active = self._imu_alive(stamp_ns)
         if not self._seeded or self._reseed_reason is not None:
             return self._seed(stamp_ns, lengths, wrench, self._reseed_reason)
         dt_ns = stamp_ns - self._t_ns
@@ -301,16 +318,29 @@ class RigidBodyEstimator:
         self._lengths = lengths
         return self._publish()
 
+    def _imu_alive(self, stamp_ns: int) -> bool:
+        """
+        Tell whether IMU samples come: one fused or pending within fusion.max_age of the stamp.
+
+        Not the processor's ``imu`` argument: samples that run ahead of the
+        encoders (a backlog being caught up) are still fused at their stamps.
+        """
+        oldest = stamp_ns - self.max_age_ns
+        buf = self._imu
+        if buf.count and buf.stamps[buf.newest] >= oldest:
+            return True
+        return self._ring[4] != 0 and self._ring[4] >= oldest
+
     def _run(self, stamp_ns, la0, la1, rest: bool) -> int:
         imu, ten = self._imu, self._ten
         stats = self._stats
         before_imu, before_ten = stats[rbf.STAT_IMU_USED], stats[rbf.STAT_TENSIONS_USED]
         nis_imu, nis_ten = stats[rbf.STAT_IMU_NIS], stats[rbf.STAT_TENSIONS_NIS]
         with np.errstate(all='ignore'):
-            status, imu.count, ten.count = rbf.run_interval(
+            status = rbf.run_interval(
                 self.state, self.covariance, self._t_ns, stamp_ns, la0, la1, rest,
                 self._settings, self._params, self._body, self._damping, self.mount, imu.stamps,
-                imu.z, imu.cov, imu.mask, imu.count, ten.stamps, ten.z, ten.cov, ten.count, stats,
+                imu.z, imu.cov, imu.mask, ten.stamps, ten.z, ten.cov, self._ring, stats,
                 self._k1, self._A, self._jacobian_age, self._have_k1, self.tensions,
                 self._work.work, self._work.dummy)
         self._have_k1 = True
@@ -389,8 +419,12 @@ class RigidBodyEstimator:
         self._t_ns = stamp_ns
         self._lengths = lengths
         self._have_k1 = False
-        self._imu.drop_before(stamp_ns)
-        self._ten.drop_before(stamp_ns)
+        # a stamp that went backwards (a replay restarting): the buffered samples are of the
+        # old time line
+        keep_from = None if reason == RESEED_BACKWARDS else stamp_ns
+        self._imu.drop_before(keep_from)
+        self._ten.drop_before(keep_from)
+        self._ring[4] = 0
         self._still_ref[:] = lengths
         self._still_since_ns = stamp_ns
         self.at_rest = False
@@ -471,7 +505,9 @@ def warm_up_kernels(robot=None) -> None:
     x = np.zeros(12)
     x[:6] = np.concatenate([params[:-1, :2].mean(axis=0), [1.0, 0.0, 0.0, 0.0]])
     la = model.kinetostatics.elongated_lengths(x[:6]) * 0.999
-    imu, ten = _SampleBuffer(2, (6,), (6, 6), (2,)), _SampleBuffer(2, (m,), (m,))
+    ring = np.zeros(5, dtype=np.int64)
+    imu = _SampleBuffer(2, (6,), (6, 6), ring, 0, (2,))
+    ten = _SampleBuffer(2, (m,), (m,), ring, 2)
     imu.slot(1)
     imu.mask[0] = (1, 1)
     imu.cov[0] = np.eye(6)
@@ -483,9 +519,8 @@ def warm_up_kernels(robot=None) -> None:
         with np.errstate(all='ignore'):
             rbf.run_interval(x, np.eye(12) * 1e-6, 0, 1_000_000, la, la, rest, settings, params,
                              body, damping, mount, imu.stamps, imu.z, imu.cov, imu.mask,
-                             imu.count, ten.stamps, ten.z, ten.cov, ten.count,
-                             np.zeros(rbf.STATS_SIZE), np.zeros(12), np.zeros((12, 12 + m)),
-                             np.zeros(1), False, np.zeros(m), rbf.FilterWork(m).work,
-                             np.zeros((1, 1)))
+                             ten.stamps, ten.z, ten.cov, ring, np.zeros(rbf.STATS_SIZE),
+                             np.zeros(12), np.zeros((12, 12 + m)), np.zeros(1), False,
+                             np.zeros(m), rbf.FilterWork(m).work, np.zeros((1, 1)))
     rbf.outputs_into(x, np.eye(12), np.zeros(12), params, np.zeros(6), np.zeros(m), np.zeros(6),
                      np.zeros(6), np.zeros((6, 6)), np.zeros((6, 6)), np.zeros(300))

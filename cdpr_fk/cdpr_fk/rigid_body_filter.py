@@ -280,7 +280,7 @@ def _tension_rows(x, x_lin, ten_lin, dT, z, var, H, r, R):
 
 @njit(cache=True)
 def run_interval(x, P, t_ns, stamp_ns, la0, la1, rest, settings, params, body, damping, mount,
-                 imu_stamps, imu_z, imu_cov, imu_mask, n_imu, ten_stamps, ten_z, ten_var, n_ten,
+                 imu_stamps, imu_z, imu_cov, imu_mask, ten_stamps, ten_z, ten_var, ring,
                  stats, k1, A, age, have_k1, ten_out, work, dummy):
     """
     Run the filter (x (12,), P (12, 12), in place) from ``t_ns`` to ``stamp_ns`` (>= t_ns).
@@ -290,18 +290,20 @@ def run_interval(x, P, t_ns, stamp_ns, la0, la1, rest, settings, params, body, d
     samples ``imu_stamps`` (n,) int64 ns, ``imu_z`` (n, 6) [specific force;
     rate] (IMU frame), ``imu_cov`` (n, 6, 6) (block diagonal), ``imu_mask``
     (n, 2) int (specific force, rate provided); load cells ``ten_stamps``,
-    ``ten_z`` (n, m) N, ``ten_var`` (n, m) N^2. The first ``n_imu`` /
-    ``n_ten`` are pending: those stamped in [t_ns, stamp_ns] are fused at
-    their stamps, older ones counted late and dropped, newer ones moved to the
-    front and kept. ``k1`` (12,), ``A`` (12, 12 + m): the slope and Jacobian
-    at (x, la0), valid if ``have_k1``; ``age`` (1,) seconds since A was
-    evaluated (it is again once older than ``settings[SET_JACOBIAN_INTERVAL]``).
-    On return they hold those at (x, la1) for the next interval (A possibly
-    older, or at the state before the last
-    update), and ``ten_out`` (m,) the tensions at (x, la1). ``stamp_ns ==
+    ``ten_z`` (n, m) N, ``ten_var`` (n, m) N^2. Both are ring buffers in
+    arrival (= stamp) order: ``ring`` (int64) = [imu head, imu count, load-cell
+    head, load-cell count, stamp of the last fused IMU sample (ns)], updated
+    here. Pending samples stamped in [t_ns, stamp_ns] are fused at their
+    stamps, older ones counted late and dropped, newer ones kept.
+    ``k1`` (12,), ``A`` (12, 12 + m): the slope and Jacobian at (x, la0),
+    valid if ``have_k1``; ``age`` (1,) seconds since A was evaluated (it is
+    again once older than ``settings[SET_JACOBIAN_INTERVAL]``). On return
+    they hold those at (x, la1) for the next interval (A possibly older, or
+    at the state before the last update), and ``ten_out`` (m,) the tensions
+    at (x, la1). ``stamp_ns ==
     t_ns`` fuses what is stamped then and integrates nothing (``la0`` must
     then be ``la1``). ``mount`` (12,) IMU mount, empty without one.
-    Returns (status, n_imu left, n_ten left).
+    Returns the status.
     """
     m = la0.shape[0]
     off = 0
@@ -345,14 +347,15 @@ def run_interval(x, P, t_ns, stamp_ns, la0, la1, rest, settings, params, body, d
     has_mount = mount.shape[0] == 12
     total = (stamp_ns - t_ns) * 1e-9
     # drop late samples (stamped before the filter's time): they cannot be fused any more
-    i_imu = 0
-    while i_imu < n_imu and imu_stamps[i_imu] < t_ns:
+    cap_imu, cap_ten = imu_stamps.shape[0], ten_stamps.shape[0]
+    while ring[1] > 0 and imu_stamps[ring[0]] < t_ns:
         stats[STAT_IMU_LATE] += 1
-        i_imu += 1
-    i_ten = 0
-    while i_ten < n_ten and ten_stamps[i_ten] < t_ns:
+        ring[0] = (ring[0] + 1) % cap_imu
+        ring[1] -= 1
+    while ring[3] > 0 and ten_stamps[ring[2]] < t_ns:
         stats[STAT_TENSIONS_LATE] += 1
-        i_ten += 1
+        ring[2] = (ring[2] + 1) % cap_ten
+        ring[3] -= 1
     jac_interval = settings[SET_JACOBIAN_INTERVAL]
     la_now[:] = la0
     if not have_k1:
@@ -365,10 +368,11 @@ def run_interval(x, P, t_ns, stamp_ns, la0, la1, rest, settings, params, body, d
         # next event: the earlier of the pending IMU and load-cell samples within the interval
         ev_ns = stamp_ns + 1
         kind = 0
-        if i_imu < n_imu and imu_stamps[i_imu] <= stamp_ns and has_mount:
+        i_imu, i_ten = ring[0], ring[2]
+        if ring[1] > 0 and imu_stamps[i_imu] <= stamp_ns and has_mount:
             ev_ns = imu_stamps[i_imu]
             kind = 1
-        if i_ten < n_ten and ten_stamps[i_ten] <= stamp_ns and ten_stamps[i_ten] < ev_ns:
+        if ring[3] > 0 and ten_stamps[i_ten] <= stamp_ns and ten_stamps[i_ten] < ev_ns:
             ev_ns = ten_stamps[i_ten]
             kind = 2
         s_target = total if kind == 0 else (ev_ns - t_ns) * 1e-9
@@ -420,7 +424,9 @@ def run_interval(x, P, t_ns, stamp_ns, la0, la1, rest, settings, params, body, d
                 stats[STAT_IMU_GATED] += 1
             elif nis == -1.0:
                 stats[STAT_SINGULAR] += 1
-            i_imu += 1
+            ring[4] = imu_stamps[i_imu]
+            ring[0] = (i_imu + 1) % cap_imu
+            ring[1] -= 1
         else:
             k = _tension_rows(x, x_lin, ten_lin, dT, ten_z[i_ten], ten_var[i_ten], H, r, R)
             nis = _update(x, P, H, r, R, k, gate, S, X, PHt)
@@ -431,40 +437,29 @@ def run_interval(x, P, t_ns, stamp_ns, la0, la1, rest, settings, params, body, d
                 stats[STAT_TENSIONS_GATED] += 1
             else:
                 stats[STAT_SINGULAR] += 1
-            i_ten += 1
+            ring[2] = (i_ten + 1) % cap_ten
+            ring[3] -= 1
         # the exact slope (and tensions) at the updated state; A stays the one at x_lin
         state_derivative_into(x, la_now, params, body, damping, False, k1, ten, model_work,
                               dummy, dummy)
     for i in range(m):
         ten_out[i] = ten[i]
-    # keep the samples stamped after stamp_ns for the next interval
-    left_imu = 0
-    for j in range(i_imu, n_imu):
-        if imu_stamps[j] > stamp_ns:
-            imu_stamps[left_imu] = imu_stamps[j]
-            imu_z[left_imu] = imu_z[j]
-            imu_cov[left_imu] = imu_cov[j]
-            imu_mask[left_imu] = imu_mask[j]
-            left_imu += 1
-    left_ten = 0
-    for j in range(i_ten, n_ten):
-        ten_stamps[left_ten] = ten_stamps[j]
-        ten_z[left_ten] = ten_z[j]
-        ten_var[left_ten] = ten_var[j]
-        left_ten += 1
+    while not has_mount and ring[1] > 0 and imu_stamps[ring[0]] <= stamp_ns:
+        ring[0] = (ring[0] + 1) % cap_imu      # no mount: nothing to fuse them with
+        ring[1] -= 1
     for c in range(N):
         if not math.isfinite(x[c]):
-            return STATUS_NON_FINITE, left_imu, left_ten
+            return STATUS_NON_FINITE
         for j in range(N):
             if not math.isfinite(P[c, j]):
-                return STATUS_NON_FINITE, left_imu, left_ten
+                return STATUS_NON_FINITE
     taut = False
     for i in range(m):
         if ten[i] > 0.0:
             taut = True
     if not taut:
-        return STATUS_ALL_SLACK, left_imu, left_ten
-    return STATUS_OK, left_imu, left_ten
+        return STATUS_ALL_SLACK
+    return STATUS_OK
 
 
 @njit(cache=True)

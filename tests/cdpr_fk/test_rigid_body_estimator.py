@@ -382,3 +382,24 @@ def test_load_cells_make_the_swing_observable_without_an_imu(swing_truth):
 def test_a_robot_without_inertia_is_refused_naming_the_parameter():
     with pytest.raises(ConfigError, match='dynamics.model.*platform.inertia'):
         RigidBodyEstimator(load_robot(packaged_robot_path('craft_like_4c')), FkConfig())
+
+
+def test_imu_running_ahead_of_the_encoders_is_fused_at_its_stamps(swing_truth):
+    # a node catching up on a backlog: 1.2 s of IMU samples arrive before the encoders
+    rng = np.random.default_rng(5)
+    t = grid(1.2)
+    est = estimator(model_accel_std=0.0)
+    for k, tk in enumerate(t):
+        est.add_imu(T0 + k * 10**6, imu_sample(swing_truth.imu(tk), T0 + k * 10**6, rng))
+    errors = []
+    for k, tk in enumerate(t):
+        assert est.add_lengths(T0 + k * 10**6, swing_truth.lengths(tk), None) == 'ok'
+        errors.append(np.linalg.norm(est.pose[:3] - swing_truth.state(tk)[:3]))
+    d = dict(est.diagnostics())
+    assert d['imu fused'] == str(len(t)) and d['imu buffer overflow'] == '0'
+    assert d['imu fusion'] == 'active'
+    assert max(errors[500:]) <= 1e-4
+    # beyond the buffer's 2 s the oldest samples are dropped, and counted
+    for k in range(2100):
+        est.add_imu(T0 + (2000 + k) * 10**6, imu_sample(np.zeros(6), T0, rng))
+    assert dict(est.diagnostics())['imu buffer overflow'] == '100'
