@@ -161,16 +161,29 @@ class ImuReader:
     def __init__(self, default_variances: Sequence[float] = (0.0025, 2.5e-5, 1e-6)):
         self.sample = ImuSample()
         self.default_variances = tuple(float(v) for v in default_variances)
+        # a driver sends the same covariances in every message: the last accepted parse of
+        # each field (raw bytes and default variance, result) is reused while they repeat
+        self._covariance_cache = [None, None, None]
 
     def read(self, msg) -> tuple[ImuSample | None, Rejection | None]:
         """Validate ``msg``; the reused sample, or a rejection naming the field."""
         s = self.sample
         s.stamp_ns = stamp_to_ns(msg.header.stamp)
         s.frame_id = msg.header.frame_id
+        cache = self._covariance_cache
         for k, (field, value, has) in enumerate(_IMU_FIELDS):
-            provided, s.covariance_given[k], rej = _covariance(
-                getattr(msg, field + '_covariance'), field + '_covariance',
-                self.default_variances[k], getattr(s, value + '_covariance'))
+            raw = getattr(msg, field + '_covariance')
+            key = (bytes(memoryview(raw)), self.default_variances[k])
+            out = getattr(s, value + '_covariance')
+            hit = cache[k]
+            if hit is not None and hit[0] == key:
+                provided, s.covariance_given[k], rej = hit[1], hit[2], None
+                np.copyto(out, hit[3])
+            else:
+                provided, s.covariance_given[k], rej = _covariance(
+                    raw, field + '_covariance', self.default_variances[k], out)
+                if rej is None:
+                    cache[k] = (key, provided, bool(s.covariance_given[k]), out.copy())
             setattr(s, has, provided)
             if rej is None and provided:
                 rej = (self._orientation(msg.orientation, s.orientation) if k == 2 else
