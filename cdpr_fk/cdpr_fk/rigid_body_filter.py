@@ -31,7 +31,6 @@ from __future__ import annotations
 import math
 
 from numba import njit
-import numpy as np
 
 from .dense_solve import eliminate
 from .kinetostatics import cable_state_into
@@ -55,16 +54,25 @@ SET_GRAVITY = 4
 SET_GATE = 5
 #: Age, s, up to which the model Jacobian is reused instead of evaluated again (0: every time).
 SET_JACOBIAN_INTERVAL = 6
-SETTINGS_SIZE = 7
+#: Weight of a new sample in the running means of the normalized innovations.
+SET_NIS_WEIGHT = 7
+#: fusion.max_age, s: an IMU counts as active while a sample this close to the stamp came.
+SET_MAX_AGE = 8
+#: The winches are still once every length stayed within SET_STILL_TOLERANCE (m) this long, s.
+SET_REST_DELAY = 9
+SET_STILL_TOLERANCE = 10
+SETTINGS_SIZE = 11
+#: Floats per buffered IMU sample: reading (6), covariance (36), provided flags (2).
+IMU_ROW = 44
 # ---- statistics (float64 array, accumulated by run_interval; the caller resets them) ---------
 STAT_IMU_USED = 0
 STAT_IMU_LATE = 1
 STAT_IMU_GATED = 2
-STAT_IMU_NIS = 3          # sum of NIS / rows over the fused IMU samples
+STAT_IMU_NIS = 3          # running mean of NIS / rows of the fused IMU samples (NaN: none)
 STAT_TENSIONS_USED = 4
 STAT_TENSIONS_LATE = 5
 STAT_TENSIONS_GATED = 6
-STAT_TENSIONS_NIS = 7
+STAT_TENSIONS_NIS = 7     # the same for the load cells
 STAT_STEPS = 8
 STAT_SINGULAR = 9         # innovation covariances that could not be solved
 STAT_JACOBIANS = 10       # model Jacobians evaluated
@@ -80,18 +88,6 @@ def work_size(m: int) -> int:
     return (STATE_WORK + IMU_WORK + 12 * N            # model, IMU, 12 vectors of 12
             + 5 * N * N + N * (N + m) + m * (N + m)   # 5 (12, 12), A, d tensions
             + 6 * 18 + (6 + m) * (N + 1) * 2 + (6 + m) ** 2 + 9 * m + 64)
-
-
-class FilterWork:
-    """
-    The preallocated arrays of :func:`run_interval` for ``m`` cables (views of one buffer).
-
-    Built once by the estimator; the names are the kernel's scratch, not outputs.
-    """
-
-    def __init__(self, m: int):
-        self.work = np.zeros(work_size(m))
-        self.dummy = np.zeros((1, 1))
 
 
 @njit(cache=True)
@@ -115,6 +111,12 @@ def _slope(x, la, params, body, damping, k1, ten, model_work, A, dT, dummy, age,
     else:
         state_derivative_into(x, la, params, body, damping, False, k1, ten, model_work, dummy,
                               dummy)
+
+
+@njit(cache=True)
+def _running_mean(stats, index, value, weight):
+    old = stats[index]
+    stats[index] = value if old != old else old + weight * (value - old)
 
 
 @njit(cache=True)
@@ -242,7 +244,7 @@ def _imu_rows(x, x_lin, zhat, J, A, z, cov, mask, H, r, R):
     """Rows of the IMU update linearized at x_lin (the innovation corrected to x); returns k."""
     k = 0
     for block in range(2):
-        if mask[block] == 0:
+        if mask[block] == 0.0:
             continue
         for a_ in range(3):
             row = 3 * block + a_
@@ -280,17 +282,18 @@ def _tension_rows(x, x_lin, ten_lin, dT, z, var, H, r, R):
 
 @njit(cache=True)
 def run_interval(x, P, t_ns, stamp_ns, la0, la1, rest, settings, params, body, damping, mount,
-                 imu_stamps, imu_z, imu_cov, imu_mask, ten_stamps, ten_z, ten_var, ring,
-                 stats, k1, A, age, have_k1, ten_out, work, dummy):
+                 imu_stamps, imu_data, ten_stamps, ten_data, ring, stats, k1, A, age, have_k1,
+                 ten_out, work, dummy):
     """
     Run the filter (x (12,), P (12, 12), in place) from ``t_ns`` to ``stamp_ns`` (>= t_ns).
 
     ``la0`` / ``la1`` (m,): undeformed lengths at t_ns / stamp_ns; ``rest``:
     apply the rest relaxation (``settings[SET_REST_RATE]``). Buffered IMU
-    samples ``imu_stamps`` (n,) int64 ns, ``imu_z`` (n, 6) [specific force;
-    rate] (IMU frame), ``imu_cov`` (n, 6, 6) (block diagonal), ``imu_mask``
-    (n, 2) int (specific force, rate provided); load cells ``ten_stamps``,
-    ``ten_z`` (n, m) N, ``ten_var`` (n, m) N^2. Both are ring buffers in
+    samples ``imu_stamps`` (n,) int64 ns, ``imu_data`` (n, :data:`IMU_ROW`):
+    [specific force; rate] (6, IMU frame), their covariance (36, 6 x 6 block
+    diagonal, row-major), provided flags (2: specific force, rate); load
+    cells ``ten_stamps``, ``ten_data`` (n, 2 m): tensions N, variances N^2.
+    Both are ring buffers in
     arrival (= stamp) order: ``ring`` (int64) = [imu head, imu count, load-cell
     head, load-cell count, stamp of the last fused IMU sample (ns)], updated
     here. Pending samples stamped in [t_ns, stamp_ns] are fused at their
@@ -414,12 +417,13 @@ def run_interval(x, P, t_ns, stamp_ns, la0, la1, rest, settings, params, body, d
                                  imu_work)
             lin_valid = True
         if kind == 1:
-            k = _imu_rows(x, x_lin, zhat, J, A, imu_z[i_imu], imu_cov[i_imu], imu_mask[i_imu],
-                          H, r, R)
+            row = imu_data[i_imu]
+            k = _imu_rows(x, x_lin, zhat, J, A, row[0:6], row[6:42].reshape((6, 6)),
+                          row[42:44], H, r, R)
             nis = _update(x, P, H, r, R, k, gate, S, X, PHt) if k > 0 else -3.0
             if nis >= 0.0:
                 stats[STAT_IMU_USED] += 1
-                stats[STAT_IMU_NIS] += nis / k
+                _running_mean(stats, STAT_IMU_NIS, nis / k, settings[SET_NIS_WEIGHT])
             elif nis == -2.0:
                 stats[STAT_IMU_GATED] += 1
             elif nis == -1.0:
@@ -428,11 +432,12 @@ def run_interval(x, P, t_ns, stamp_ns, la0, la1, rest, settings, params, body, d
             ring[0] = (i_imu + 1) % cap_imu
             ring[1] -= 1
         else:
-            k = _tension_rows(x, x_lin, ten_lin, dT, ten_z[i_ten], ten_var[i_ten], H, r, R)
+            k = _tension_rows(x, x_lin, ten_lin, dT, ten_data[i_ten, 0:m],
+                              ten_data[i_ten, m:2 * m], H, r, R)
             nis = _update(x, P, H, r, R, k, gate, S, X, PHt)
             if nis >= 0.0:
                 stats[STAT_TENSIONS_USED] += 1
-                stats[STAT_TENSIONS_NIS] += nis / k
+                _running_mean(stats, STAT_TENSIONS_NIS, nis / k, settings[SET_NIS_WEIGHT])
             elif nis == -2.0:
                 stats[STAT_TENSIONS_GATED] += 1
             else:

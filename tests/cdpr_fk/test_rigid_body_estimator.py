@@ -403,3 +403,16 @@ def test_imu_running_ahead_of_the_encoders_is_fused_at_its_stamps(swing_truth):
     for k in range(2100):
         est.add_imu(T0 + (2000 + k) * 10**6, imu_sample(np.zeros(6), T0, rng))
     assert dict(est.diagnostics())['imu buffer overflow'] == '100'
+
+
+def test_eight_cable_robot_with_inertia_rests_at_the_static_solution():
+    # the 8-cable benchmark robot (craft_8c_dynamic.yaml) runs the same filter
+    robot = load_robot(packaged_robot_path('craft_8c_dynamic'))
+    est = estimator(robot)
+    home = np.array([1.78395, 2.22966, 0.86889, 0.0, 0.0, 0.0])   # the file's home pose
+    lengths = est.model.elongated_lengths(home) * 0.9995
+    assert est.add_lengths(T0, lengths, None) == 'ok'
+    seed = est.pose.copy()
+    for k in range(1, 200):
+        assert est.add_lengths(T0 + k * 10**6, lengths, None) == 'ok'
+    assert np.abs(est.pose - seed).max() <= 1e-9 and est.tensions.shape == (8,)
