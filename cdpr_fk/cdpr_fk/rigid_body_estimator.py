@@ -67,6 +67,7 @@ from __future__ import annotations
 
 from collections import Counter
 import math
+import time
 
 import numpy as np
 
@@ -161,6 +162,8 @@ class RigidBodyEstimator:
         self.imu_received = 0
         self.imu_overflow = 0
         self.tensions_overflow = 0
+        from .static_estimator import RingBuffer
+        self.step_times = RingBuffer(1000)          # s, per encoder sample
         self.configure(config)
 
     # ------------------------------------------------------------- configuration
@@ -188,7 +191,6 @@ class RigidBodyEstimator:
 
     def warm_up(self) -> float:
         """Compile or load the static solve path and the filter kernels; seconds taken."""
-        import time
         started = time.perf_counter()
         self.static.warm_up()
         from .dynamics import warm_up
@@ -228,7 +230,9 @@ class RigidBodyEstimator:
             return self._seed(stamp_ns, lengths, wrench, self._reseed_reason)
         if stamp_ns == self._ints[rbs.INT_T_NS]:
             self.duplicates += 1
+        started = time.perf_counter()
         status = self._step(stamp_ns, lengths, self.max_gap_ns)
+        self.step_times.append(time.perf_counter() - started)
         if status != rbf.STATUS_OK:
             reason = _STEP_RESEED[status]
             if status in (rbf.STATUS_NON_FINITE, rbf.STATUS_ALL_SLACK):
@@ -343,6 +347,8 @@ class RigidBodyEstimator:
             ('measured_tensions buffer overflow', str(self.tensions_overflow)),
             ('normalized innovation measured_tensions', f'{st[rbf.STAT_TENSIONS_NIS]:.3g}'),
             ('innovation solves failed', str(int(st[rbf.STAT_SINGULAR]))),
+            ('filter step time p50 (ms)', f'{self.step_times.percentile(50) * 1e3:.3f}'),
+            ('filter step time p99 (ms)', f'{self.step_times.percentile(99) * 1e3:.3f}'),
             ('integration steps', str(int(st[rbf.STAT_STEPS]))),
             ('model jacobians', str(int(st[rbf.STAT_JACOBIANS]))),
             ('duplicate stamps', str(self.duplicates)),
