@@ -28,6 +28,17 @@ test: kernels
 demo: kernels
 	$(PY) -m cdpr_fk.demo
 
+# The moving platform (issue 15, docs/dynamics_estimator.md): the mid-swing recording (IMU,
+# encoder noise) with a robot file 10 % off in inertia and 50 % in damping, through fk_node's
+# rigid_body estimator; replayed at half speed (same stamps, same estimates) so that
+# compare_node keeps up on a small machine.
+.PHONY: demo-moving
+demo-moving: kernels
+	$(PY) -m cdpr_fk.demo --bag recordings/craft_like_4c_moving_midswing.mcap \
+	  --robot recordings/craft_like_4c_moving_midswing_mismatched_robot.yaml --rate 0.5 \
+	  --report-dir reports/demo_moving \
+	  --topics /cdpr/imu /cdpr/joint_states /laser_tracker/pose /load_cells/tensions
+
 # Every benchmark, results (with the command that made them) into bench/results/;
 # the pulley robot's into bench/results/pulley/. About 25 min on 2 cores.
 PULLEY_ROBOT := cdpr_fk/cdpr_fk/robots/craft_like_4c_pulley.yaml

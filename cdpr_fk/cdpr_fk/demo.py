@@ -60,6 +60,9 @@ def main(argv=None) -> int:
     ap.add_argument('--robot', default=None,
                     help='robot YAML (default: the packaged craft_like_4c)')
     ap.add_argument('--rate', type=float, default=1.0, help='replay rate (default 1.0)')
+    ap.add_argument('--topics', nargs='*', default=None,
+                    help='replay only these topics (default: all; replay_node waits for a '
+                         'subscriber on each)')
     args = ap.parse_args(argv)
 
     import domain_coordinator
@@ -126,7 +129,8 @@ def main(argv=None) -> int:
             procs['replay_node'] = subprocess.Popen(
                 _command('replay_node', 'cdpr_fk.nodes.replay_node')
                 + ['--ros-args', '-p', f'bag:={bag}', '-p', f'rate:={args.rate}',
-                   '-p', 'wait_for_subscribers:=30.0'],
+                   '-p', 'wait_for_subscribers:=30.0']
+                + (['-p', f"topics:=[{', '.join(args.topics)}]"] if args.topics else []),
                 env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
             th = threading.Thread(target=_pump, args=(procs['replay_node'].stdout, '[replay]',
                                                       logs['replay_node'], True), daemon=True)
