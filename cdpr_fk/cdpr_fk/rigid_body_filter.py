@@ -126,25 +126,27 @@ def _interpolate(la0, la1, fraction, out):
 
 
 @njit(cache=True)
-def _propagate_covariance(P, A, h, q_linear, q_angular, F, T):
-    """P <- F P F^T + Q, F = I + h A + (h A)^2 / 2 (A: the first 12 columns of d xdot / d x)."""
+def _product_into(A, B, out):
+    """Out = A B for (12, >= 12) A and (12, 12) B, skipping A's zeros (A's top rows are sparse)."""
     for i in range(N):
         for j in range(N):
             s = 0.0
             for k in range(N):
                 a = A[i, k]
                 if a != 0.0:
-                    s += a * A[k, j]
-            F[i, j] = h * A[i, j] + 0.5 * h * h * s
-        F[i, i] += 1.0
+                    s += a * B[k, j]
+            out[i, j] = s
+
+
+@njit(cache=True)
+def _propagate_covariance(P, A, h, q_linear, q_angular, F, T):
+    """P <- F P F^T + Q, F = I + h A + (h A)^2 / 2 (A: the first 12 columns of d xdot / d x)."""
+    _product_into(A, A, F)
     for i in range(N):
         for j in range(N):
-            s = 0.0
-            for k in range(N):
-                f = F[i, k]
-                if f != 0.0:
-                    s += f * P[k, j]
-            T[i, j] = s
+            F[i, j] = h * A[i, j] + 0.5 * h * h * F[i, j]
+        F[i, i] += 1.0
+    _product_into(F, P, T)
     for i in range(N):
         for j in range(i, N):
             s = 0.0
