@@ -267,13 +267,18 @@ def run_rate(rate_hz: float, seconds: float, args, extra_params=(), echo=False, 
         # first message: the cold start (a seed in rigid_body), not timed
         warm = msgs[0]
         warm.header.stamp.sec = 1
+        if imu_msgs is not None:    # one period before the timed samples (no gap to re-seed on)
+            warm.header.stamp.sec, warm.header.stamp.nanosec = 1, 1_000_000_000 - int(1e9 / rate_hz)
         pub.publish(warm)
         time.sleep(2.0)
         cpu0, rss0 = proc_stats(node_proc.pid)
         wall0 = time.perf_counter()
         period = 1.0 / rate_hz
         sent = np.empty(len(msgs))
-        keys = 2_000_000_000 + np.arange(len(msgs)) * 1000
+        # stamps 1 us apart are fine for a static solve; a dynamic estimate needs the real
+        # period between its samples (it integrates the platform from stamp to stamp)
+        spacing = int(round(1e9 / rate_hz)) if imu_msgs is not None else 1000
+        keys = 2_000_000_000 + np.arange(len(msgs)) * spacing
         for k, msg in enumerate(msgs):
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(keys[k]), 1_000_000_000)
             if imu_msgs is not None:
