@@ -37,7 +37,8 @@ demo-moving: kernels
 	$(PY) -m cdpr_fk.demo --bag recordings/craft_like_4c_moving_midswing.mcap \
 	  --robot recordings/craft_like_4c_moving_midswing_mismatched_robot.yaml --rate 0.5 \
 	  --report-dir reports/demo_moving \
-	  --topics /cdpr/imu /cdpr/joint_states /laser_tracker/pose /load_cells/tensions
+	  --topics /cdpr/imu /cdpr/joint_states /laser_tracker/pose /laser_tracker/twist \
+	  /load_cells/tensions
 
 # Every benchmark, results (with the command that made them) into bench/results/;
 # the pulley robot's into bench/results/pulley/. About 27 min on 2 cores.
