@@ -22,6 +22,14 @@ sample with the encoder's stamp, just before it (the simulated tensions plus
 0.5 N noise, the up vector through the mount plus 0.02 deg), and the same run
 without them as the baseline; the robot file gets an IMU mount if it has
 none. Writes bench/results/node_rate_fusion.{json,md}.
+
+``--dynamics-model`` sets fk_node's ``dynamics.model``; ``--imu`` publishes,
+before each JointState, the Imu sample of the same stamp of a simulated
+moving platform (the robot needs ``platform.inertia`` and an ``imu``
+mount). ``--rigid-body`` runs only issue 15's case at 1 kHz with the IMU:
+the echo floor (with the IMU stream too), then fk_node in rigid_body with
+craft_like_4c_dynamic (4 cables) and craft_8c_dynamic (8 cables) ->
+bench/results/node_rate_rigid_body.{json,md}.
 """
 from __future__ import annotations
 
@@ -124,6 +132,46 @@ def robot_file_with_imu(name_or_path: str, directory: Path) -> str:
     return str(out)
 
 
+def make_dynamic_messages(rate_hz: float, count: int, robot_name: str):
+    """(JointState, Imu) pairs of a simulated moving platform (cdpr_fk.dynamic_simulation).
+
+    The robot (it needs platform.inertia and an imu mount) moves 0.1 m in x and
+    back, the IMU reads its specific force and rate with the issue's noise
+    (0.02 m/s^2, 0.002 rad/s): what fk_node's rigid_body estimator sees from a
+    real platform. Stamps are set by the caller.
+    """
+    from sensor_msgs.msg import JointState
+
+    from cdpr_fk import dynamic_simulation as ds
+    from cdpr_fk.dynamics import RigidBodyModel
+    from cdpr_fk.robot import load_robot
+    from cdpr_msgs_py import motion
+
+    robot = load_robot(robot_path(robot_name))
+    model = RigidBodyModel(robot)
+    duration = count / rate_hz
+    times = np.arange(0.0, duration + 0.05, 0.01)
+    z = 1.0 if robot.num_cables == 4 else 0.9
+    start = np.concatenate([model.params[:-1, :2].mean(axis=0), [z, 0.0, 0.0, 0.0]])
+    moves = [ds.Move((0.1, 0.0, 0.0), 1.0, 0.5), ds.Move((-0.1, 0.0, 0.0), 1.0, duration / 2)]
+    lengths, path = ds.static_commands(model, ds.path_waypoints(times, start, moves))
+    x0 = ds.rest_state(model, lengths[0], path.poses[0])
+    traj = ds.simulate(model, ds.LengthInput.from_samples(times, lengths), x0, duration,
+                       rate=rate_hz)
+    rng = np.random.default_rng(0)
+    positions = robot.positions_from_undeformed_lengths(traj.lengths)
+    pairs = []
+    for k in range(count):
+        imu = motion.make_imu_message(robot.imu.frame_id, 0.02 ** 2, 0.002 ** 2)
+        motion.fill_imu_message(imu, traj.imu[k, :3] + rng.normal(0, 0.02, 3),
+                                traj.imu[k, 3:] + rng.normal(0, 0.002, 3))
+        js = JointState()
+        js.name = list(robot.joint_names)
+        js.position = positions[k].tolist()
+        pairs.append((js, imu))
+    return pairs
+
+
 def receiver(out_path: str) -> None:
     """Child process: subscribe to platform_pose and /diagnostics, note arrival times.
 
@@ -172,9 +220,10 @@ def receiver(out_path: str) -> None:
                                           "covariance_stamps": cov_stamps}))
 
 
-def echo_node() -> None:
+def echo_node(imu: bool = False) -> None:
     """Child process: the cheapest possible stand-in for fk_node (no solve, one
-    PoseStamped per JointState), to measure what rclpy and DDS alone cost here."""
+    PoseStamped per JointState), to measure what rclpy and DDS alone cost here.
+    With ``imu`` it also takes the Imu stream (and does nothing with it)."""
     import rclpy
     from geometry_msgs.msg import PoseStamped
     from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
@@ -194,6 +243,10 @@ def echo_node() -> None:
 
     node.create_subscription(JointState, "joint_states", on_joint_state, qos,
                              event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+    if imu:
+        from sensor_msgs.msg import Imu
+        node.create_subscription(Imu, "imu", lambda msg: None, qos,
+                                 event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
     try:
         rclpy.spin(node)
     except KeyboardInterrupt:
@@ -201,8 +254,13 @@ def echo_node() -> None:
 
 
 def run_rate(rate_hz: float, seconds: float, args, extra_params=(), echo=False,
-             fusion=None) -> dict:
-    """One fk_node at ``rate_hz``; ``fusion``: "on" / "off" (sensor messages published or not)."""
+             fusion=None, robot=None, imu=None) -> dict:
+    """One fk_node at ``rate_hz``.
+
+    ``fusion``: "on" / "off" (load-cell and IMU-at-rest messages published or
+    not); ``imu``: a simulated moving platform's IMU sample before each
+    JointState (default ``args.imu``); ``robot``: default ``args.robot``.
+    """
     import tempfile
 
     import rclpy
@@ -210,15 +268,24 @@ def run_rate(rate_hz: float, seconds: float, args, extra_params=(), echo=False,
     from sensor_msgs.msg import Imu, JointState
 
     count = int(rate_hz * seconds)
-    sensors = None
-    if fusion is None:
-        msgs = make_messages(rate_hz, count, args.speed, args.robot)
+    robot = robot or args.robot
+    imu = args.imu if imu is None else imu
+    sensors = None                      # per sample: the messages published just before it
+    sensor_topics = ()
+    if imu:
+        pairs = make_dynamic_messages(rate_hz, count, robot)
+        msgs, sensors = [p[0] for p in pairs], [p[1:] for p in pairs]
+        sensor_topics = (("/cdpr/imu", Imu),)
+    elif fusion is None:
+        msgs = make_messages(rate_hz, count, args.speed, robot)
     else:
-        samples = make_fusion_messages(rate_hz, count, args.speed, args.robot)
+        samples = make_fusion_messages(rate_hz, count, args.speed, robot)
         msgs = [s[0] for s in samples]
-        sensors = [s[1:] for s in samples] if fusion == "on" else None
-    if args.robot != "craft_like_4c":
-        extra_params = ("-p", f"robot_description:={robot_path(args.robot)}", *extra_params)
+        if fusion == "on":
+            sensors = [s[1:] for s in samples]
+            sensor_topics = (("/cdpr/measured_tensions", JointState), ("/cdpr/imu", Imu))
+    if robot != "craft_like_4c":
+        extra_params = ("-p", f"robot_description:={robot_path(robot)}", *extra_params)
     received_file = Path(tempfile.mkstemp(suffix=".json")[1])
     with ros_environment() as env:
         if args.transport != "UDPv4":
@@ -226,9 +293,11 @@ def run_rate(rate_hz: float, seconds: float, args, extra_params=(), echo=False,
             os.environ.pop("FASTDDS_BUILTIN_TRANSPORTS", None)
             if args.transport != "DEFAULT":
                 env["FASTDDS_BUILTIN_TRANSPORTS"] = os.environ["FASTDDS_BUILTIN_TRANSPORTS"] = args.transport
+        if args.dynamics_model and not any("dynamics.model" in p for p in extra_params):
+            extra_params = (*extra_params, "-p", f"dynamics.model:={args.dynamics_model}")
         cmd = [executable("fk_node"), "--ros-args", "-r", "__ns:=/cdpr", "--log-level", "warn", *extra_params]
         if echo:
-            cmd = [sys.executable, __file__, "--echo-node"]
+            cmd = [sys.executable, __file__, "--echo-node"] + (["--imu"] if imu else [])
         node_proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         recv_proc = subprocess.Popen([sys.executable, __file__, "--receiver", str(received_file)], env=env)
         if args.pin and (os.cpu_count() or 1) >= 2:
@@ -241,25 +310,27 @@ def run_rate(rate_hz: float, seconds: float, args, extra_params=(), echo=False,
         node = rclpy.create_node("node_rate_publisher")
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
         pub = node.create_publisher(JointState, "/cdpr/joint_states", qos)
-        sensor_pubs = []
-        if sensors is not None:
-            sensor_pubs = [node.create_publisher(JointState, "/cdpr/measured_tensions", qos),
-                           node.create_publisher(Imu, "/cdpr/imu", qos)]
+        sensor_pubs = [node.create_publisher(kind, topic, qos) for topic, kind in sensor_topics]
         deadline = time.monotonic() + 60.0
         while (pub.get_subscription_count() == 0 or node.count_subscribers("/cdpr/platform_pose") < 2
                or any(p.get_subscription_count() == 0 for p in sensor_pubs)) \
                 and time.monotonic() < deadline:
             time.sleep(0.05)
-        # first message: the cold start, not timed
+        # first message: the cold start (a seed in rigid_body), not timed
         warm = msgs[0]
         warm.header.stamp.sec = 1
+        if imu:    # one period before the timed samples (no gap to re-seed on)
+            warm.header.stamp.sec, warm.header.stamp.nanosec = 1, 1_000_000_000 - int(1e9 / rate_hz)
         pub.publish(warm)
         time.sleep(2.0)
         cpu0, rss0 = proc_stats(node_proc.pid)
         wall0 = time.perf_counter()
         period = 1.0 / rate_hz
         sent = np.empty(len(msgs))
-        keys = 2_000_000_000 + np.arange(len(msgs)) * 1000
+        # stamps 1 us apart are fine for a static solve; a dynamic estimate needs the real
+        # period between its samples (it integrates the platform from stamp to stamp)
+        spacing = int(round(1e9 / rate_hz)) if imu else 1000
+        keys = 2_000_000_000 + np.arange(len(msgs)) * spacing
         for k, msg in enumerate(msgs):
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(keys[k]), 1_000_000_000)
             for extra in (sensors[k] if sensors is not None else ()):
@@ -272,9 +343,8 @@ def run_rate(rate_hz: float, seconds: float, args, extra_params=(), echo=False,
                     break
                 if next_t - now > 3e-4:
                     time.sleep(next_t - now - 2e-4)
-            if sensors is not None:
-                sensor_pubs[0].publish(sensors[k][0])
-                sensor_pubs[1].publish(sensors[k][1])
+            for sensor_pub, extra in zip(sensor_pubs, sensors[k] if sensors is not None else ()):
+                sensor_pub.publish(extra)       # the sensor samples of the same stamp just before
             sent[k] = time.perf_counter()
             pub.publish(msg)
             next_t += period
@@ -314,7 +384,7 @@ def run_rate(rate_hz: float, seconds: float, args, extra_params=(), echo=False,
         "latency_ms": {"p50": float(np.percentile(lat, 50)) if len(lat) else None,
                        "p99": float(np.percentile(lat, 99)) if len(lat) else None,
                        "max": float(lat.max()) if len(lat) else None},
-        "solve_time_ms": {"p50": diag_value("p50"), "p99": diag_value("p99")},
+        "solve_time_ms": {"p50": diag_value("time p50"), "p99": diag_value("time p99")},
         "fused_samples": diag_value("fused samples"),
         "cpu_fraction_of_one_core": float((cpu1 - cpu0) / (wall1 - wall0)),
         "rss_mib": {"start": rss0, "end": rss1},
@@ -344,18 +414,29 @@ def main(argv=None):
                         help="only fk_node at 1 kHz, counting poses and covariances -> node_rate_covariance.*")
     parser.add_argument("--fusion-only", action="store_true",
                         help="only fk_node at 1 kHz with and without load cells and IMU -> node_rate_fusion.*")
+    parser.add_argument("--dynamics-model", default=None, choices=("static", "rigid_body", "auto"),
+                        help="fk_node's dynamics.model (default: its own default, auto)")
+    parser.add_argument("--imu", action="store_true",
+                        help="also publish an Imu sample before each JointState (a simulated moving "
+                             "platform; the robot needs platform.inertia and an imu mount)")
+    parser.add_argument("--rigid-body", action="store_true",
+                        help="only the rigid_body runs of issue 15 at 1 kHz with the IMU: the echo floor "
+                             "with the IMU stream, 4 cables (craft_like_4c_dynamic) and 8 cables "
+                             "(craft_8c_dynamic) -> node_rate_rigid_body.*")
     parser.add_argument("--receiver", help=argparse.SUPPRESS)
     parser.add_argument("--echo-node", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.receiver:
         return receiver(args.receiver)
     if args.echo_node:
-        return echo_node()
+        return echo_node(args.imu)
     command = "python bench/node_rate.py " + " ".join(argv if argv is not None else sys.argv[1:])
     if args.covariance_only:
         return covariance_run(args, command)
     if args.fusion_only:
         return fusion_run(args, command)
+    if args.rigid_body:
+        return rigid_body_run(args, command)
     baseline = {"command": command, **run_rate(1000.0, args.seconds, args, echo=True)}
     print(json.dumps(baseline), flush=True)
     if args.baseline_only:
@@ -437,6 +518,41 @@ def fusion_run(args, command: str) -> None:
                      f"{r['fused_samples']} | {lat['p50']:.3f} / {lat['p99']:.3f} / {lat['max']:.3f} | "
                      f"{st['p50']} / {st['p99']} | {100 * r['cpu_fraction_of_one_core']:.0f} % |")
     (out / "node_rate_fusion.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+def rigid_body_run(args, command: str) -> None:
+    """fk_node in rigid_body at 1 kHz with the IMU: 4 and 8 cables, and the echo floor of the run."""
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    params = ["-p", "dynamics.model:=rigid_body"]
+    floor_label = "rclpy echo, no solve (floor)"
+    runs = {floor_label: run_rate(1000.0, args.seconds, args, echo=True,
+                                  robot="craft_like_4c_dynamic", imu=True)}
+    print(json.dumps(runs), flush=True)
+    for label, robot in (("rigid_body, 4 cables", "craft_like_4c_dynamic"),
+                         ("rigid_body, 8 cables", "craft_8c_dynamic")):
+        runs[label] = run_rate(1000.0, args.seconds, args, params, robot=robot, imu=True)
+        print(json.dumps(runs[label]), flush=True)
+    floor = runs[floor_label]["latency_ms"]["p99"]
+    results = {"machine": f"{platform.processor() or platform.machine()}; {os.cpu_count()} cores",
+               "load_average_1min": os.getloadavg()[0], "command": command, "pinned": bool(args.pin),
+               "transport": args.transport, "runs": runs,
+               "targets": "100 % published; latency p99 <= 1.2 x the echo floor's p99 (same run)"}
+    (out / "node_rate_rigid_body.json").write_text(json.dumps(results, indent=2) + "\n")
+    fmt = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
+    lines = ["# fk_node in rigid_body at 1 kHz with the IMU (1 kHz too)\n", f"Command: `{command}`  ",
+             f"Machine: {results['machine']}, 1-min load average {results['load_average_1min']:.1f} "
+             "at the end\n",
+             "| run | sent | published | latency p50 / p99 / max ms | p99 / echo p99 | filter step p50 / p99 ms | CPU (1 core) |",
+             "|---|---|---|---|---|---|---|"]
+    for label, r in runs.items():
+        lat, st = r["latency_ms"], r["solve_time_ms"]
+        ratio = "-" if lat["p99"] is None or not floor else f"{lat['p99'] / floor:.2f}"
+        lines.append(f"| {label} | {r['messages_sent']} | {100 * r['published_fraction']:.2f} % | "
+                     f"{fmt(lat['p50'])} / {fmt(lat['p99'])} / {fmt(lat['max'])} | {ratio} | "
+                     f"{st['p50']} / {st['p99']} | {100 * r['cpu_fraction_of_one_core']:.0f} % |")
+    (out / "node_rate_rigid_body.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

@@ -60,6 +60,9 @@ def main(argv=None) -> int:
     ap.add_argument('--robot', default=None,
                     help='robot YAML (default: the packaged craft_like_4c)')
     ap.add_argument('--rate', type=float, default=1.0, help='replay rate (default 1.0)')
+    ap.add_argument('--topics', nargs='*', default=None,
+                    help='replay only these topics (default: all; replay_node waits for a '
+                         'subscriber on each)')
     args = ap.parse_args(argv)
 
     import domain_coordinator
@@ -74,6 +77,8 @@ def main(argv=None) -> int:
     except bags.BagError as exc:
         print(f'demo: error: {exc}', file=sys.stderr)
         return 1
+    wait_topics = [topics.RECORDED_JOINT_STATES, topics.LASER_TRACKER_POSE,
+                   topics.LASER_TRACKER_TWIST, topics.LOAD_CELL_TENSIONS]
     expected = counts.get(topics.LASER_TRACKER_POSE) or counts.get(topics.RECORDED_JOINT_STATES)
     robot = args.robot or str(packaged_robot_path('craft_like_4c'))
     report_dir = Path(args.report_dir)
@@ -128,8 +133,8 @@ def main(argv=None) -> int:
                 + ['--ros-args', '-p', f'bag:={bag}', '-p', f'rate:={args.rate}',
                    '-p', 'wait_for_subscribers:=30.0',
                    # the truth topics too: compare_node may come up after fk_node
-                   '-p', 'wait_for_topics:=[/cdpr/joint_states, /laser_tracker/pose, '
-                   '/load_cells/tensions]'],
+                   '-p', f"wait_for_topics:=[{', '.join(wait_topics)}]"]
+                + (['-p', f"topics:=[{', '.join(args.topics)}]"] if args.topics else []),
                 env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
             th = threading.Thread(target=_pump, args=(procs['replay_node'].stdout, '[replay]',
                                                       logs['replay_node'], True), daemon=True)

@@ -142,4 +142,6 @@ def warm_up(model: KinetostaticModel | None = None) -> float:
     from .fusion import warm_up as fusion_warm_up     # fk_node's fused static solve
     fusion_warm_up(model)
     dynamics.warm_up()
+    from .rigid_body_estimator import warm_up_kernels     # the rigid_body estimator's filter
+    warm_up_kernels()
     return time.perf_counter() - started
