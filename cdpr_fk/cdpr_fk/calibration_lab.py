@@ -328,7 +328,11 @@ def detect_position_only(nominal, meas: Measurements, lab: LabTracker, notes: li
 
 
 def _nearest_finite_rows(poses: np.ndarray, stamps: np.ndarray, notes: list) -> np.ndarray:
-    """Return ``poses`` (N, 6) with each non-finite row replaced by the nearest finite one in ``stamps`` (N,) s."""
+    """
+    Return ``poses`` (N, 6), each non-finite row replaced by the nearest finite one in time.
+
+    ``stamps`` (N,) in s. All rows non-finite: returned as they are.
+    """
     bad = ~np.isfinite(poses).all(axis=1)
     if not bad.any() or bad.all():
         return poses
