@@ -55,6 +55,13 @@ bench: kernels
 	$(PY) bench/fk_call_cost.py --breakdown | tee bench/results/fk_call_cost.txt
 	$(PY) bench/fk_batch.py
 	$(PY) bench/static_fk_on_moving.py
+	$(PY) bench/rigid_body_on_moving.py
+	$(PY) bench/estimator_cost.py
+	$(PY) bench/node_rate.py --rigid-body --seconds 10
+	$(PY) bench/fusion_cost.py --repeats 3 --waypoints 2000
+	$(PY) bench/node_rate.py --fusion-only --seconds 10
+	$(PY) bench/uacdpr_before.py
+	$(PY) bench/uacdpr_before.py --fusion
 
 # Regenerate the bundled simulated recordings from their sidecars' commands and note
 # this machine's numerics in recordings/numerics.yaml (same bytes where they match,

@@ -70,14 +70,25 @@ def recordings():
     return out
 
 
-def modes(events):
+def modes(robot, events):
+    """(solver, fusion, dynamics.model) of the scans of a recording."""
     has_sensors = any(topic in SENSOR_TOPICS for _, topic, _ in events)
-    return [(solver, False) for solver in SOLVERS] + ([('newton', True)] if has_sensors else [])
+    static = [(solver, False, 'static') for solver in SOLVERS]
+    fused = [('newton', True, 'static')] if has_sensors else []
+    # a robot file with inertia: fk_node's default (auto) runs the rigid_body estimator
+    moving = [('newton', True, 'rigid_body')] if robot.inertia is not None else []
+    return static + fused + moving
 
 
-def scan(robot, events, solver: str, fusion: bool) -> tuple[int, int, list[str]]:
-    """Replay; return (encoder messages, published poses, what was wrong with any of them)."""
-    proc = FkProcessor(robot, solver=solver)
+def scan(robot, events, solver: str, fusion: bool, dynamics: str = 'static'
+         ) -> tuple[int, int, list[str]]:
+    """
+    Replay; return (encoder messages, published poses, what was wrong with any of them).
+
+    ``dynamics`` 'rigid_body': a moving platform is not at a static equilibrium,
+    so only upright, canonical and taut are checked.
+    """
+    proc = FkProcessor(robot, solver=solver, dynamics_model=dynamics)
     proc.want_covariance = False
     model = KinetostaticModel(robot)
     messages = published = 0
@@ -96,18 +107,19 @@ def scan(robot, events, solver: str, fusion: bool) -> tuple[int, int, list[str]]
             if proc.handle_joint_state(msg) is None:
                 continue
             published += 1
-            result, lengths, wrench = proc.estimator.last_accepted
             pose = np.asarray(proc.estimator.pose)
             where = f'stamp {ns * 1e-9:.3f} s'
-            if not np.array_equal(pose, result.pose):
-                bad.append(f'{where}: last_accepted is not the published pose')
+            if dynamics == 'static':
+                result, lengths, wrench = proc.estimator.last_accepted
+                if not np.array_equal(pose, result.pose):
+                    bad.append(f'{where}: last_accepted is not the published pose')
+                eig = model.stability_eigenvalue(pose, lengths, wrench)
+                if not eig > 0.0:
+                    bad.append(f'{where}: unstable (smallest Hessian eigenvalue {eig:.4g})')
             if not math.cos(pose[3]) * math.cos(pose[4]) > 0.0:
                 bad.append(f'{where}: flipped (roll {pose[3]:.3f}, pitch {pose[4]:.3f} rad)')
             if not (abs(pose[3]) < 0.5 * math.pi and abs(pose[4]) <= 0.5 * math.pi):
                 bad.append(f'{where}: roll/pitch not canonical {pose[3:5].tolist()}')
-            eig = model.stability_eigenvalue(pose, lengths, wrench)
-            if not eig > 0.0:
-                bad.append(f'{where}: unstable (smallest Hessian eigenvalue {eig:.4g})')
             if not np.all(proc.estimator.tensions >= 0.0):
                 bad.append(f'{where}: a published tension is negative')
     return messages, published, bad
@@ -116,9 +128,9 @@ def scan(robot, events, solver: str, fusion: bool) -> tuple[int, int, list[str]]
 @pytest.mark.parametrize('name', [b.name for b in RECORDINGS])
 def test_no_published_pose_of_a_recording_is_unstable_or_flipped(recordings, name):
     robot, events = recordings[name]
-    for solver, fusion in modes(events):
-        messages, published, bad = scan(robot, events, solver, fusion)
-        label = f'{name} solver={solver} fusion={"on" if fusion else "off"}'
+    for solver, fusion, dynamics in modes(robot, events):
+        messages, published, bad = scan(robot, events, solver, fusion, dynamics)
+        label = f'{name} solver={solver} fusion={"on" if fusion else "off"} {dynamics}'
         assert messages > 0, label
         assert not bad, f'{label}: {len(bad)} of {published} published: {bad[:3]}'
         if fusion and name.startswith('uacdpr_like_4c'):

@@ -37,7 +37,7 @@ STORE = get_typestore(Stores.ROS2_JAZZY)
 RECORDINGS = sorted((REPO_ROOT / 'recordings').glob('*.mcap'))
 SPIRAL = REPO_ROOT / 'recordings' / 'craft_like_4c_spiral.mcap'
 OUT = {'pose': '/cdpr/platform_pose', 'tensions': '/cdpr/cable_tensions',
-       'covariance': '/cdpr/platform_pose_with_covariance'}
+       'covariance': '/cdpr/platform_pose_with_covariance', 'odometry': '/cdpr/platform_odometry'}
 INPUTS = {'/cdpr/joint_states': JointState, '/cdpr/gravity_wrench': WrenchStamped,
           '/cdpr/imu': Imu}
 
