@@ -129,7 +129,7 @@ def errors(out, poses, twists):
 
 
 def by_phase(e, side):
-    """{phase: (position mean, max mm, rotation angle mean, max deg)}, phases as h3's bench."""
+    """{phase: (position mean, max mm, rotation angle mean, max deg)}, phases as bench/static_fk_on_moving.py."""
     import sys
     sys.path.insert(0, str(REPO / 'bench'))
     from static_fk_on_moving import phases

@@ -1,7 +1,7 @@
 """
 fk_node's processor in ``dynamics.model`` rigid_body: selection, odometry, bad IMU input.
 
-In process, no ROS spinning. The messages come from h3's dynamic simulator
+In process, no ROS spinning. The messages come from the dynamic simulator
 (cdpr_fk.dynamic_simulation: the platform started mid-swing), as a recording
 would hold them: the IMU sample before the encoder sample of the same stamp.
 "Never a published pose from it": a processor given a bad IMU message must

@@ -196,7 +196,7 @@ def test_topic_mapping(tmp_path, spiral_messages, capsys):
     robot = robot_file(SPIRAL)
     moved = write_rosbags_bag(tmp_path / 'moved', _renamed(spiral_messages, {
         '/cdpr/joint_states': '/encoders', '/cdpr/gravity_wrench': '/estimator/wrench'}))
-    # the load cells are fused (h7), so the reference reads them too
+    # the load cells are fused, so the reference reads them too
     plain = output_rows(read_output(batch(
         tmp_path, SPIRAL, robot, '--topic', 'measured_tensions:=/load_cells/tensions',
         name='plain'))[0])[:12]
