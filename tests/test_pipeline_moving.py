@@ -92,8 +92,11 @@ def _pipeline(bag, robot, report_dir, topics, rate):
             '-p', f'expected_samples:={expected}', '-p', 'idle_timeout:=30.0',
             # every sample scored: no outlier is left out of the errors
             '-p', 'outlier_threshold:=0.0'], env=env)
+        # replay waits for compare_node's truth subscriptions too: when it started on fk_node's
+        # alone, a compare_node slow to come up under load missed 969 of 5001 tracker samples
         replay_args = ['--ros-args', '-p', f'bag:={bag}', '-p', 'wait_for_subscribers:=20.0',
-                       '-p', f'rate:={rate}', '-p', f'topics:={topics}']
+                       '-p', f'rate:={rate}', '-p', f'topics:={topics}',
+                       '-p', f'wait_for_topics:={topics}']
         # the listener must be matched before the replay starts
         assert wait_for(lambda: node.count_publishers('/cdpr/platform_odometry') > 0, 60.0, spin)
         rep = start_node('replay_node', replay_args, env=env)

@@ -18,6 +18,8 @@ def test_colcon_test_runs_flake8_and_pep257_in_both_packages(tmp_path):
         pytest.skip('colcon not installed in the venv')
     env = dict(os.environ, PATH=f"{VENV_BIN}{os.pathsep}{os.environ.get('PATH', '')}")
     env.pop('PYTHONPATH', None)
+    # the linters need no compiled kernels (test_colcon_build checks those): ~1 min less
+    env['CDPR_FK_SKIP_KERNELS'] = '1'
     bases = ['--build-base', str(tmp_path / 'build'), '--install-base', str(tmp_path / 'install'),
              '--base-paths', str(REPO_ROOT / 'ros_ws' / 'src')]
     for verb in ('build', 'test'):
