@@ -20,6 +20,7 @@ to keep it.
 """
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import numpy as np
@@ -138,8 +139,10 @@ def _covariance(field, name: str, default_variance: float, out: np.ndarray):
 
 
 def _vector3(v, name: str, out: np.ndarray):
-    out[0], out[1], out[2] = v.x, v.y, v.z
-    if not np.isfinite(out).all():
+    x, y, z = v.x, v.y, v.z
+    out[0], out[1], out[2] = x, y, z
+    # three math calls: a numpy reduction over 3 elements costs ~1 us a field at 1 kHz
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
         return Rejection(IMU_NON_FINITE, f'Imu {name} is not finite: {out.tolist()}')
     return None
 

@@ -315,7 +315,7 @@ class FkProcessor:
         else:                               # angular rate only: no tilt to check
             sample.platform_tilt[:] = np.nan
             return ''
-        if not up.any():
+        if not any(up.tolist()):            # (a numpy reduction costs ~1 us more)
             return 'the specific force is zero: no direction of gravity, no tilt'
         roll, pitch = tilt_angles(up)
         sample.platform_tilt[0], sample.platform_tilt[1] = roll, pitch
