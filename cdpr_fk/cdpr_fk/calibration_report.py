@@ -21,6 +21,7 @@ import numpy as np
 from .calibration_data import Measurements, wrap_angle
 from .kinetostatics import KinetostaticModel
 from .robot import Robot
+from .sensors import load_cell_reading
 from .solvers import cold_start, NewtonSolver
 
 
@@ -125,8 +126,8 @@ def fk_errors(robot: Robot, meas: Measurements, start_from_tracker: bool = True)
             failures += 1
     pos = np.linalg.norm(poses[:, :3] - tracker[:, :3], axis=1)
     ori = wrap_angle(poses[:, 3:] - tracker[:, 3:])
-    ten = None if meas.tensions is None else (robot.load_cell_gain * tensions
-                                              + robot.load_cell_offset - meas.tensions)
+    ten = None if meas.tensions is None else (
+        load_cell_reading(tensions, robot.load_cell_gain, robot.load_cell_offset) - meas.tensions)
     return FKErrors(poses, tensions, pos, ori, ten, failures)
 
 
@@ -160,7 +161,8 @@ def fit_residuals(result, meas: Measurements | None = None) -> dict:
             out['tracker_orientation_deg'] = {'rms': float(np.sqrt(np.mean(a * a))),
                                               'max': float(np.max(np.abs(a)))}
     if meas.tensions is not None:
-        t = robot.load_cell_gain * result.tensions + robot.load_cell_offset - meas.tensions
+        t = (load_cell_reading(result.tensions, robot.load_cell_gain, robot.load_cell_offset)
+             - meas.tensions)
         t = t[np.isfinite(t)]
         out['load_cells_N'] = {'rms': float(np.sqrt(np.mean(t * t))),
                                'max': float(np.max(np.abs(t)))}

@@ -27,7 +27,7 @@ from .calibration_models import (ImuResiduals, LoadCellResiduals, StaticsResidua
 from .kinetostatics import KinetostaticModel
 from .parameters import ParameterSet
 from .robot import Robot
-from .sensors import mount_rotation, tensions_from_load_cells, tilt_angles
+from .sensors import load_cell_reading, mount_rotation, tensions_from_load_cells, tilt_angles
 from .solvers import initial_tensions
 
 
@@ -180,8 +180,8 @@ def predict_held_out(robot: Robot, meas: Measurements, noise, start: np.ndarray 
     if meas.tensions is not None:
         blocks = [statics] + ([ImuResiduals(pset, meas, noise)] if meas.imu is not None else [])
         X, _ = solve_states(StateProblem(robot, blocks), X0)
-        out['load_cells_N'] = (robot.load_cell_gain * X[:, 6:] + robot.load_cell_offset
-                               - meas.tensions)
+        out['load_cells_N'] = (load_cell_reading(X[:, 6:], robot.load_cell_gain,
+                                                 robot.load_cell_offset) - meas.tensions)
         out['unstable_load_cell_prediction'] = len(unstable_samples(robot, meas, X))
     if meas.imu is not None:
         blocks = [statics] + ([LoadCellResiduals(pset, meas, noise)]

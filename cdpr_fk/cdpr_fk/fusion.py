@@ -284,7 +284,7 @@ class FusionProblem:
 
 class StaticFusion:
     """
-    Fusion for a :class:`~cdpr_fk.static_estimator.StaticEstimator` (``estimator.fusion``).
+    Fusion for a :class:`~cdpr_fk.static_estimator.StaticEstimator` (``estimator.sensor_fusion``).
 
     :meth:`add_lengths` replaces the estimator's solve for a sample that
     comes with load cells or an IMU reading (:meth:`usable`). Warm start:

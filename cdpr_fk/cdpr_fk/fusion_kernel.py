@@ -56,7 +56,7 @@ HAS_TENSIONS, HAS_IMU, IMU_ORIENTATION, WANT_COVARIANCE, FROM_PUBLISHED, NO_PUBL
 #: Slots of the info segment (written by every call).
 (INFO_COST, INFO_ITERATIONS, INFO_CONVERGED, INFO_COVARIANCE_OK, INFO_ROWS, INFO_SIZE) = range(6)
 
-# segments of the packed arrays (cdpr_fk.fusion.FusionArrays builds them in this order)
+# segments of the packed arrays (cdpr_fk.fusion.FusionProblem builds them in this order)
 (SEG_SETTINGS, SEG_CONSTS, SEG_EA, SEG_PARAMS, SEG_ROW_WEIGHTS, SEG_MOUNT, SEG_Y, SEG_OUT,
  SEG_INFO, SEG_MODEL_RESIDUALS, SEG_SENSOR_RESIDUALS, SEG_POSE_COVARIANCE, SEG_WORK,
  SEG_FINISH_WORK) = range(14)

@@ -293,15 +293,6 @@ def predict_tracker(poses, registration: Registration) -> tuple[np.ndarray, np.n
     return y, matrices_to_quaternions(Q)
 
 
-def _skew_rows(vectors) -> np.ndarray:
-    """[v]x (N, 3, 3) of vectors (N, 3)."""
-    v = np.asarray(vectors)
-    S = np.zeros(v.shape[:-1] + (3, 3))
-    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
-    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
-    return S
-
-
 def registration_jacobian(positions, rotations, registration: Registration,
                           orientation: bool = False) -> np.ndarray:
     """

@@ -279,8 +279,18 @@ class RigidBodyEstimator:
         self._lengths[:] = lengths
         # fuse what is stamped at the seed's instant; integrate nothing
         if self._step(stamp_ns, lengths, self.max_gap_ns) != rbf.STATUS_OK:
+            # a sample at the seed's instant broke it: seed again without the buffered ones
             self._set_seed_state(self.static.pose, self.static.pose_covariance)
-            self._step(stamp_ns, lengths, self.max_gap_ns)
+            rbs.drop_before(self._imu_stamps, ints, rbs.INT_IMU_HEAD, np.iinfo(np.int64).max)
+            rbs.drop_before(self._ten_stamps, ints, rbs.INT_TEN_HEAD, np.iinfo(np.int64).max)
+            ints[rbs.INT_HAVE_K1] = 0
+            status = self._step(stamp_ns, lengths, self.max_gap_ns)
+            if status != rbf.STATUS_OK:   # nothing of this sample is published; re-seed next
+                self._seeded = False
+                self.failed[status] += 1
+                self.last_status = status
+                self.last_error = f'seed: the first filter step failed ({status})'
+                return status
         self._seeded = True
         self._log('info', 'seed', 'rigid_body filter seeded from the static solution'
                                   f"{' (' + reason + ')' if reason else ''}")

@@ -135,9 +135,9 @@ def step(block, ints, stamp_ns, lengths, max_gap_ns, settings, params, body, dam
                               ten_stamps, ten_data, ints[0:5], stats, k1, A,
                               block[oage:oage + 1], ints[INT_HAVE_K1] != 0,
                               block[oten:oten + m], work, dummy)
-    ints[INT_HAVE_K1] = 1
     if status != rbf.STATUS_OK:
-        return status
+        return status                   # k1 and A are not valid: the next call evaluates them
+    ints[INT_HAVE_K1] = 1
     ints[INT_T_NS] = stamp_ns
     lprev[:] = lengths
     rbf.outputs_into(x, P, k1, params, block[opose:opose + 6], block[oelong:oelong + m],

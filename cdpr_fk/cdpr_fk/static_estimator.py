@@ -144,12 +144,6 @@ class StaticEstimator:
         self._seed_request = None                  # None, SEED_COLD_START or a (6,) pose
         self.resets = 0
         self.initial_poses_used = 0
-        # optional inputs: the latest samples (fusion of them is issue 16's)
-        self.latest_imu = None                     # a copy of the last ImuSample
-        self.latest_imu_stamp_ns: int | None = None
-        self.latest_tensions = np.full(m, np.nan)  # N
-        self.latest_tension_variances = np.full(m, np.nan)  # N^2
-        self.latest_tensions_stamp_ns: int | None = None
         self.covariance = None
         self.covariances_out = 0
         self.covariance_failed = 0
@@ -181,17 +175,10 @@ class StaticEstimator:
         return STATUS_OK
 
     def add_imu(self, stamp_ns: int, sample) -> None:
-        """Keep the latest IMU sample (copied)."""
-        if self.latest_imu is None:
-            self.latest_imu = type(sample)()
-        self.latest_imu.copy_from(sample)
-        self.latest_imu_stamp_ns = stamp_ns
+        """Nothing to buffer: the processor passes the fresh sample to add_lengths."""
 
     def add_tensions(self, stamp_ns: int, tensions, variances) -> None:
-        """Keep the latest load-cell tensions (N) and variances (N^2) (copied)."""
-        np.copyto(self.latest_tensions, tensions)
-        np.copyto(self.latest_tension_variances, variances)
-        self.latest_tensions_stamp_ns = stamp_ns
+        """Nothing to buffer: the processor passes the fresh sample to add_lengths."""
 
     def request_cold_start(self) -> None:
         """Forget the warm start: the next sample is solved by a cold start."""
@@ -220,9 +207,6 @@ class StaticEstimator:
                 raise
             self._uncertainty_key = key
         self.cold_start_after_failures = max(1, int(config.cold_start_after_failures))
-        self.fusion = {'tension_std': config.fusion_tension_std,
-                       'tilt_std': config.fusion_tilt_std, 'accel_std': config.fusion_accel_std,
-                       'gyro_std': config.fusion_gyro_std, 'max_age': config.fusion_max_age}
         self.sensor_fusion.configure(config)      # weights of the fused rows (validated above)
 
     def warm_up(self) -> float:

@@ -33,6 +33,7 @@ Step by step:
 import os
 
 from ament_index_python.packages import get_package_share_directory
+from cdpr_msgs_py import topics
 from launch import LaunchDescription
 from launch.actions import (DeclareLaunchArgument, EmitEvent, LogInfo, OpaqueFunction,
                             RegisterEventHandler, TimerAction)
@@ -49,7 +50,7 @@ END_GRACE_S = 3.0
 #: compare_node's time to write its report after SIGINT before launch escalates (s).
 REPORT_WRITE_TIMEOUT_S = 60.0
 #: The truth topics compare_node subscribes (absolute), waited for only when it runs.
-TRUTH_TOPICS = ('/laser_tracker/pose', '/load_cells/tensions')
+TRUTH_TOPICS = (topics.LASER_TRACKER_POSE, topics.LASER_TRACKER_TWIST, topics.LOAD_CELLS_TENSIONS)
 
 ARGUMENTS = (
     ('namespace', '/cdpr', 'Namespace of fk_node and compare_node'),
@@ -207,7 +208,7 @@ def _nodes(context, config):
         # fk_node's encoder input; its other inputs (gravity_wrench, imu, ...) are waited
         # for by replay_node's graph rule: they show up in the graph with the encoders'
         prefix = '/' + namespace.strip('/') if namespace.strip('/') else ''
-        fk_inputs = [f'{prefix}/joint_states']
+        fk_inputs = [f'{prefix}/{topics.JOINT_STATES}']
         replay_node = Node(
             package='cdpr_fk', executable='replay_node', name='cdpr_replay', output='screen',
             parameters=[os.path.join(config, 'replay_node.yaml'), *params_files,

@@ -21,6 +21,8 @@ from typing import Sequence
 from builtin_interfaces.msg import Time
 import numpy as np
 
+from .conversions import covariance_to_message
+
 #: Element 0 of an Imu covariance that says "this field is not provided" (REP 145 / Imu.msg).
 NOT_PROVIDED = -1.0
 
@@ -110,3 +112,37 @@ def twist_stamped_to_array(msg, out: np.ndarray | None = None) -> np.ndarray:
     s[0], s[1], s[2] = lin.x, lin.y, lin.z
     s[3], s[4], s[5] = ang.x, ang.y, ang.z
     return s
+
+
+#: (6, 6) zeros: the covariance of an Odometry field nobody estimated (REP 145: unknown)
+_UNKNOWN_COVARIANCE = np.zeros((6, 6))
+_UNKNOWN_COVARIANCE.flags.writeable = False
+
+
+def make_odometry_template(pose_msg, child_frame_id: str):
+    """
+    Return a nav_msgs/Odometry sharing ``pose_msg``'s header and pose (no copy per message).
+
+    The covariances and the twist (child frame) are written by :func:`fill_odometry`.
+    """
+    from nav_msgs.msg import Odometry
+    msg = Odometry()
+    msg.header = pose_msg.header
+    msg.child_frame_id = child_frame_id
+    msg.pose.pose = pose_msg.pose
+    return msg
+
+
+def fill_odometry(msg, pose_covariance, twist, twist_covariance) -> None:
+    """
+    Write covariances and twist into an Odometry of :func:`make_odometry_template`.
+
+    ``pose_covariance`` (6, 6) or None (zeros: unknown), ``twist`` (6,)
+    [v; omega] in the child (platform) frame (m/s, rad/s), ``twist_covariance``
+    (6, 6) or None.
+    """
+    covariance_to_message(_UNKNOWN_COVARIANCE if pose_covariance is None else pose_covariance,
+                          msg.pose)
+    twist_to_twist_stamped(twist, out=msg.twist)     # TwistWithCovariance has .twist too
+    covariance_to_message(_UNKNOWN_COVARIANCE if twist_covariance is None else twist_covariance,
+                          msg.twist)

@@ -132,6 +132,9 @@ def test_no_published_pose_of_a_recording_is_unstable_or_flipped(recordings, nam
         messages, published, bad = scan(robot, events, solver, fusion, dynamics)
         label = f'{name} solver={solver} fusion={"on" if fusion else "off"} {dynamics}'
         assert messages > 0, label
+        # a mode that publishes nothing would pass the checks below without checking anything
+        # (the UNIBO-like recordings with the nominal robot, unfused: ~40 % published)
+        assert published >= 0.25 * messages, f'{label}: {published} of {messages} published'
         assert not bad, f'{label}: {len(bad)} of {published} published: {bad[:3]}'
         if fusion and name.startswith('uacdpr_like_4c'):
             # the UNIBO-like recordings with the nominal robot: fusion publishes every sample

@@ -134,6 +134,7 @@ def test_length_history_drives_the_platform(tmp_path, exact):
     (['--lengths', 'x.csv'], 'no --move or --circle'),
     (['--mismatch', 'wingspan=0.1'], 'wingspan'),
     (['--perturb-seed', '3'], '--perturb-seed'),
+    (['--perturb-seed', '0'], '--perturb-seed'),
     (['--imu'], 'static sensor options'),
 ])
 def test_bad_options_give_one_error_line_and_no_file(tmp_path, capsys, extra, needle):

@@ -175,7 +175,7 @@ def test_params_file_reaches_every_node_after_its_packaged_defaults(launch):
     assert replay['bag'] == 'run.mcap' and replay['clock'] is True   # sim time needs /clock
     # fk_node's inputs, and the truth topics because compare_node subscribes them
     assert replay['wait_for_topics'] == ['/cdpr/joint_states', '/laser_tracker/pose',
-                                         '/load_cells/tensions']
+                                         '/laser_tracker/twist', '/load_cells/tensions']
     replay = _explicit(_evaluate_replay(launch, bag='run.mcap'))
     assert replay['wait_for_topics'] == ['/cdpr/joint_states']
 

@@ -1,12 +1,13 @@
 """
-fk_node's output messages that are not the per-message pose: diagnostics, odometry, markers, TF.
+fk_node's output messages beside the per-message pose: diagnostics, markers, TF.
+
+The odometry message is built by :mod:`cdpr_msgs_py.motion`.
 
 Pure message building from arrays and the estimator's output buffers (no
 rclpy, no node): the processor and the node call it, the tests too.
 """
 from __future__ import annotations
 
-from cdpr_msgs_py import conversions as cv
 from cdpr_msgs_py import rviz, topics
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 import numpy as np
@@ -49,39 +50,6 @@ def status_level(values: dict, messages_in: int, messages_out: int, rejected_tot
     if rejected_total and level == DiagnosticStatus.OK:
         message = f'ok ({rejected_total} inputs rejected)'
     return level, message
-
-
-# ----------------------------------------------------------------------- odometry
-def make_odometry_template(pose_msg, pose_cov_msg, child_frame_id: str):
-    """
-    Return a nav_msgs/Odometry sharing ``pose_msg``'s header and pose (no copy per message).
-
-    ``pose.covariance`` is the one of ``pose_cov_msg`` written by
-    :func:`fill_odometry`; the twist is in the child (platform) frame.
-    """
-    from nav_msgs.msg import Odometry
-    msg = Odometry()
-    msg.header = pose_msg.header
-    msg.child_frame_id = child_frame_id
-    msg.pose.pose = pose_msg.pose
-    return msg
-
-
-def fill_odometry(msg, pose_covariance, twist, twist_covariance) -> None:
-    """
-    Write covariances and twist into an Odometry of :func:`make_odometry_template`.
-
-    ``pose_covariance`` (6, 6) or None (zeros: unknown), ``twist`` (6,)
-    [v; omega] in the platform frame (m/s, rad/s), ``twist_covariance``
-    (6, 6) or None.
-    """
-    cv.covariance_to_message(pose_covariance if pose_covariance is not None
-                             else np.zeros((6, 6)), msg.pose)
-    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
-    lin.x, lin.y, lin.z = float(twist[0]), float(twist[1]), float(twist[2])
-    ang.x, ang.y, ang.z = float(twist[3]), float(twist[4]), float(twist[5])
-    cv.covariance_to_message(twist_covariance if twist_covariance is not None
-                             else np.zeros((6, 6)), msg.twist)
 
 
 # ----------------------------------------------------------------------- markers and TF

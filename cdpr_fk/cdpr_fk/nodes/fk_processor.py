@@ -18,6 +18,7 @@ from cdpr_fk.estimator import (ConfigError, Estimator, make_estimator,
 from cdpr_fk.nodes import fk_outputs
 from cdpr_fk.nodes.fk_config import FkConfig, SPECS_BY_NAME
 from cdpr_msgs_py import conversions as cv
+from cdpr_msgs_py import motion
 from cdpr_msgs_py import sensor_inputs as si
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 import numpy as np
@@ -238,9 +239,9 @@ class FkProcessor:
         self.odometry_ok = est.twist is not None
         if self.odometry_ok:
             if self.odometry_msg is None:
-                self.odometry_msg = fk_outputs.make_odometry_template(
-                    self.pose_msg, self.pose_cov_msg, self.robot.platform_frame)
-            fk_outputs.fill_odometry(self.odometry_msg, cov, est.twist, est.twist_covariance)
+                self.odometry_msg = motion.make_odometry_template(self.pose_msg,
+                                                                  self.robot.platform_frame)
+            motion.fill_odometry(self.odometry_msg, cov, est.twist, est.twist_covariance)
         self.messages_out += 1
         return self.pose_msg, self.tension_msg
 

@@ -162,7 +162,8 @@ def _refuse_static_options(args) -> None:
     from cdpr_fk.nodes import sim_sensors
     given = [name for name, value in (('--true-robot', args.true_robot),
                                       ('--perturb-seed', args.perturb_seed),
-                                      ('--tolerance', args.tolerance)) if value]
+                                      ('--tolerance', args.tolerance))
+             if value not in (None, [], '')]       # --perturb-seed 0 is given too
     if sim_sensors.requested(args):
         given.append('the static sensor options (--imu, --pose-box, load-cell perturbations)')
     if given:
