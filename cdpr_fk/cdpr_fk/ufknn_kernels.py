@@ -335,8 +335,9 @@ def _lm_core(WT_in, B_in, V_in, WT, B, V, lengths_hat, wrench_in, x_ref, x_scale
         loss = loss_new
         if small or loss <= loss_threshold or it >= max_iterations:
             break
-        evaluate_kernel_work(y[:6], y[6:], lengths_hat, wrench_n, use_com, params, True, r, Jy,
-                             mwork)
+        # the trial point's Jacobian is the one at the new y (evaluated there just above):
+        # swap the buffers instead of evaluating the model again
+        Jy, J_trial = J_trial, Jy
         jacobian = Jy
     return it, loss, lam, steps, jacobian
 
