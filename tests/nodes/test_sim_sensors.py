@@ -142,19 +142,9 @@ def test_recorded_sensors_read_the_true_robot(recordings, stem):
     assert np.std(cell_err) == pytest.approx(sigma_cell / np.mean(true.load_cell_gain), rel=0.15)
 
 
-def _numerics_match_the_recordings() -> bool:
-    """Whether this machine's numerics are those the recordings were made with (same bytes)."""
-    import importlib.util
-    spec = importlib.util.spec_from_file_location('check_recordings',
-                                                  REPO / 'tools' / 'check_recordings.py')
-    tool = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(tool)
-    return tool.machine_numerics() == tool.recorded_numerics()
-
-
 def test_regenerating_the_validation_recording_gives_the_same_values(tmp_path, monkeypatch):
-    # values within 1e-12 on any CPU; the same bytes only where the numerics match
-    # (another CPU's BLAS kernels give other last bits: recordings/numerics.yaml)
+    # values within 1e-12 on any CPU (another CPU's kernels give other last bits; the
+    # byte promise of recordings/numerics.yaml is make check-recordings')
     from cdpr_msgs_py.bag_compare import compare_bags, compare_values
     original = RECORDINGS / 'uacdpr_like_4c_validation.mcap'
     side = yaml.safe_load(original.with_suffix('.yaml').read_text())
@@ -164,8 +154,6 @@ def test_regenerating_the_validation_recording_gives_the_same_values(tmp_path, m
     assert sim_recording.main(argv) == 0
     values = compare_bags(original, tmp_path / original.name)
     assert values.messages > 0 and not values.differences, values.differences
-    if _numerics_match_the_recordings():
-        assert (tmp_path / original.name).read_bytes() == original.read_bytes()
     regenerated = yaml.safe_load((tmp_path / original.with_suffix('.yaml').name).read_text())
     sidecar = compare_values({**side, 'generator': None}, {**regenerated, 'generator': None})
     assert not sidecar.differences, sidecar.differences

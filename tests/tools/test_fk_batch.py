@@ -300,7 +300,13 @@ def test_bad_input_is_one_line_exit_2_no_output(tmp_path, capsys):
     corrupt = write_rosbags_bag(tmp_path / 'corrupt', [
         (t, ty, lt, d[:20] if t == '/cdpr/joint_states' and lt > 1_700_000_001 * 10**9 else d)
         for t, ty, lt, d in bags.read_messages(SPIRAL)])
+    # a truth message that does not decode, scored with --report-dir (rclpy decodes those)
+    corrupt_truth = write_rosbags_bag(tmp_path / 'corrupt_truth', [
+        (t, ty, lt, d[:10] if t == '/laser_tracker/pose' and lt > 1_700_000_001 * 10**9 else d)
+        for t, ty, lt, d in bags.read_messages(SPIRAL)])
     cases = [
+        (('--report-dir', str(tmp_path / 'r')), dict(bag=corrupt_truth),
+         '/laser_tracker/pose message at log time'),
         ((), dict(robot=tmp_path / 'missing.yaml'), 'missing.yaml'),
         ((), dict(robot=bad_robot), 'tension_minimum'),
         ((), dict(bag=tmp_path / 'nothing.mcap'), 'not found'),

@@ -99,6 +99,8 @@ class ReportSink:
         #: recorded truth topics (absolute names) -> (message class, handler)
         self.truth = {t: h for t, h in handlers.items()
                       if t.startswith('/') and t != topics.DIAGNOSTICS}
+        from rclpy.serialization import deserialize_message
+        self._deserialize = deserialize_message
 
     def fk(self, log_time: int, processor) -> None:
         """Take what fk_node's processor just published (pose, tensions, covariance, twist)."""
@@ -113,9 +115,13 @@ class ReportSink:
         """Take a recorded message (only the truth topics are used)."""
         entry = self.truth.get(topic)
         if entry is not None:
-            from rclpy.serialization import deserialize_message
             cls, handler = entry
-            handler(deserialize_message(data, cls))
+            try:
+                msg = self._deserialize(data, cls)
+            except Exception as exc:     # rclpy raises its own types: name the message instead
+                from cdpr_msgs_py.fast_cdr import CdrError
+                raise CdrError(f'not a {cls.__name__} ({type(exc).__name__}: {exc})') from None
+            handler(msg)
 
     def finish(self, processor) -> None:
         """Give fk_node's status (its dynamics model) as compare_node reads it."""
