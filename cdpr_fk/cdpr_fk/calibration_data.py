@@ -237,9 +237,16 @@ def pair_series(stamps: np.ndarray, keys: np.ndarray, values: np.ndarray, tolera
 
 
 def latest_at_or_before(stamps: np.ndarray, keys: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """Value of the latest message at or before each stamp (the first before any), (N, d)."""
+    """
+    Value of the latest message at or before each stamp, (N, d); NaN rows before the first.
+
+    A sample before any message has no value (a later one is not its value):
+    the NaN rows are dropped and counted by the non-finite check.
+    """
     idx = np.searchsorted(keys, np.asarray(stamps) + 1e-9, side='right') - 1
-    return np.asarray(values)[np.clip(idx, 0, None)]
+    out = np.asarray(values, dtype=float)[np.clip(idx, 0, None)]
+    out[idx < 0] = np.nan
+    return out
 
 
 def find_holds(positions: np.ndarray, tolerance: np.ndarray, min_samples: int = 5) -> list:

@@ -67,3 +67,14 @@ def test_settling_is_trimmed_from_each_hold():
     # noise alone trims nothing; a hold that never settles is dropped
     assert settled_start(np.abs(rng.normal(0, 1, 50))) == 0
     assert settled_start(np.full(20, 10.0)) == 20
+
+
+def test_latest_at_or_before_has_no_value_before_the_first_message():
+    # Seen to fail with the first message's value given to the samples before it
+    from cdpr_fk.calibration_data import latest_at_or_before
+    keys = np.array([1.0, 2.0])
+    values = np.array([[10.0, 11.0], [20.0, 21.0]])
+    out = latest_at_or_before(np.array([0.5, 1.0, 1.5, 2.0, 3.0]), keys, values)
+    assert np.isnan(out[0]).all()
+    np.testing.assert_array_equal(out[1:], [[10.0, 11.0], [10.0, 11.0], [20.0, 21.0],
+                                            [20.0, 21.0]])
