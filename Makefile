@@ -41,7 +41,9 @@ demo-moving: kernels
 	  /load_cells/tensions
 
 # Every benchmark, results (with the command that made them) into bench/results/;
-# the pulley robot's into bench/results/pulley/. About 27 min on 2 cores.
+# the pulley robot's into bench/results/pulley/. About 27 min on 2 cores before the
+# rigid-body, fusion and UNIBO-like runs were added (not timed as a whole since); the
+# results it does not make are listed in docs/results.md.
 PULLEY_ROBOT := cdpr_fk/cdpr_fk/robots/craft_like_4c_pulley.yaml
 bench: kernels
 	$(PY) bench/paper_spiral.py
