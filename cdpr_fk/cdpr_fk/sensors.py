@@ -207,6 +207,14 @@ def load_cell_reading(tensions, gain, offset) -> np.ndarray:
     return np.asarray(gain) * np.asarray(tensions) + np.asarray(offset)
 
 
-def tensions_from_load_cells(readings, gain, offset) -> np.ndarray:
-    """Invert :func:`load_cell_reading`: t = (reading - offset) / gain, N, shape (m,)."""
-    return (np.asarray(readings) - np.asarray(offset)) / np.asarray(gain)
+def tensions_from_load_cells(readings, gain, offset, out=None) -> np.ndarray:
+    """
+    Invert :func:`load_cell_reading`: t = (reading - offset) / gain, N, shape (m,).
+
+    ``out`` (m,): written in place and returned (no allocation: fk_node's per-message use).
+    """
+    if out is None:
+        return (np.asarray(readings) - np.asarray(offset)) / np.asarray(gain)
+    np.subtract(readings, offset, out=out)
+    np.divide(out, gain, out=out)
+    return out

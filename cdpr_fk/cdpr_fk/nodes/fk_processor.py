@@ -17,6 +17,7 @@ from cdpr_fk.estimator import (ConfigError, Estimator, make_estimator,
                                resolve_dynamics_model, STATUS_OK)
 from cdpr_fk.nodes import fk_outputs
 from cdpr_fk.nodes.fk_config import FkConfig, SPECS_BY_NAME
+from cdpr_fk.sensors import tensions_from_load_cells, tilt_angles
 from cdpr_msgs_py import conversions as cv
 from cdpr_msgs_py import motion
 from cdpr_msgs_py import sensor_inputs as si
@@ -306,7 +307,6 @@ class FkProcessor:
 
     def _platform_tilt(self, sample) -> str:
         """Fill ``sample.platform_tilt`` (roll, pitch of the platform); why it is refused or ''."""
-        from cdpr_fk.sensors import tilt_angles
         up = self._up
         if sample.has_specific_force:       # at rest the specific force points up
             np.dot(self._mount, sample.specific_force, out=up)
@@ -327,7 +327,6 @@ class FkProcessor:
 
     def handle_tensions(self, msg: JointState) -> bool:
         """Validate a measured_tensions JointState and hand the tensions to the estimator."""
-        from cdpr_fk.sensors import tensions_from_load_cells
         counters = self.tension_input
         counters.received += 1
         sample, rej = self._tension_reader.read(msg)
@@ -336,11 +335,10 @@ class FkProcessor:
         why = counters.from_the_past(sample.stamp_ns)
         if why:
             return self._reject_input(counters, si.TENSIONS_STAMP_BACKWARDS, why)
-        sample.tensions[:] = tensions_from_load_cells(sample.readings, self._load_cell_gain,
-                                                      self._load_cell_offset)
-        negative = np.flatnonzero(sample.tensions < 0.0)
-        if negative.size:
-            i = int(negative[0])
+        tensions_from_load_cells(sample.readings, self._load_cell_gain, self._load_cell_offset,
+                                 out=sample.tensions)
+        if sample.tensions.min() < 0.0:     # (the readings are finite: checked by the reader)
+            i = int(np.flatnonzero(sample.tensions < 0.0)[0])
             return self._reject_input(counters, si.TENSIONS_NEGATIVE,
                                       f"tension of cable '{self.cable_names[i]}' is "
                                       f'{sample.tensions[i]:.6g} N (reading '
