@@ -299,12 +299,12 @@ class RigidBodyEstimator:
 
     def _set_seed_state(self, pose, static_covariance) -> None:
         """X = [pose, 0]; P = the static covariance + the swing prior (Euler angles)."""
-        from .rotation import angular_velocity_map
+        from .rotation import angular_velocity_map_inverse
         x, P = self.state, self.covariance
         x[:6] = pose
         x[6:] = 0.0
         P[:] = 0.0
-        e_inv = np.linalg.inv(angular_velocity_map(x[3:6]))
+        e_inv = angular_velocity_map_inverse(x[3:6])
         t = np.eye(6)
         t[3:, 3:] = e_inv                 # rotation vector -> Euler angles
         if static_covariance is not None:

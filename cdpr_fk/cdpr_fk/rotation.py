@@ -168,3 +168,11 @@ def angular_velocity_map(angles) -> np.ndarray:
     E = np.empty((3, 3))
     angular_velocity_map_into(np.asarray(angles, dtype=np.float64)[:3], E)
     return E
+
+
+def angular_velocity_map_inverse(angles) -> np.ndarray:
+    """Return E^-1 (3, 3) (analytic, :func:`euler_rates_into`): angle rates = E^-1 omega."""
+    E_inv = np.empty((3, 3))
+    euler_rates_into(np.asarray(angles, dtype=float), np.zeros(3), np.empty(3), E_inv,
+                     np.empty((3, 3)))
+    return E_inv
