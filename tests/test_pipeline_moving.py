@@ -4,7 +4,8 @@
   exact robot file, start at rest; a move, then a 2.4 Hz circle near the
   tilt modes that swings the platform by 13 deg and slackens cable_3 for
   33 ms: max error <= 0.2 mm and <= 0.05 deg per axis (measured in process
-  through FkProcessor: 0.0014 mm, 0.0009 deg; the static FK: 14.2 mm, 13.5 deg).
+  through FkProcessor: 0.0014 mm, 0.0009 deg; the static FK: 14.2 mm, 13.5 deg per axis;
+  bench/results/rigid_body_on_moving.md).
 * ``craft_like_4c_moving_midswing.mcap``, encoders + IMU (0.02 m/s^2, 0.002
   rad/s), the robot file 10 % off in inertia and 50 % in damping, starting
   mid-swing: after the first 0.5 s max error <= 1 mm and <= 0.3 deg, twist

@@ -7,8 +7,9 @@ stamp, the rest detection, the IMU's activity, the filter interval
 (:func:`cdpr_fk.rigid_body_filter.run_interval`) and the published outputs
 (:func:`cdpr_fk.rigid_body_filter.outputs_into`). Calling one kernel with
 few arguments, instead of several from Python, is what keeps the cost per
-message low (a numba call costs ~0.1 us per argument, numpy's small-array
-operations a microsecond each).
+message low (numba dispatch grows with the arguments, numpy's small-array
+operations cost more than the arithmetic; bench/estimator_cost.py measures
+the whole).
 
 Everything lives in a few preallocated arrays (views of them are the
 estimator's output buffers):

@@ -204,7 +204,7 @@ def test_jittered_stamps_and_imu_between_encoder_samples(swing_truth):
     est = estimator(model_accel_std=0.0)
     r = after(run(est, swing_truth, enc, imu), 0.5)
     # a sample fused 0.25 ms off its stamp would cost ~alpha * 0.25 ms ~ 3e-3 rad/s
-    # (measured: 0.0073 rad/s rms, 0.037 deg, NEES 34 when fused at the encoder stamp)
+    # (seen to fail when the samples were fused at the encoder stamp)
     assert r['pos'].max() <= 1e-4 and math.degrees(r['rot'].max()) <= 0.02
     assert rms(r['omega']) <= 0.004 and r['nees_twist'].mean() <= 12.0
     d = dict(est.diagnostics())
