@@ -210,3 +210,17 @@ def test_a_cable_with_no_taut_equilibrium_is_named():
     res = cold_start(model, la)
     assert res.status == 'unstable' and not res.acceptable
     assert 'in compression (cable_2' in res.message
+
+
+def test_the_fused_solve_refuses_unstable_and_flipped_equilibria(case_none):
+    # the load-cell-fused solve (cdpr_fk.fusion) goes through the same gate: started on
+    # each refused equilibrium with load cells that agree with it, it publishes nothing
+    from cdpr_fk.fusion import FusionProblem, output_size
+    model, lengths, unstable, flipped = case_none
+    problem = FusionProblem(model)
+    for (pose, t), why in ((unstable, 'unstable'), (flipped, 'flipped')):
+        published = np.full(output_size(model.num_cables), -7.0)
+        status = problem.solve(lengths, None, pose, t, t, np.ones(model.num_cables),
+                               published=published)
+        assert status == STATUS_UNSTABLE, (why, STATUS_NAMES[status])
+        assert (published == -7.0).all(), why          # nothing written for publication
