@@ -20,6 +20,7 @@ import numpy as np
 
 from .calibration_data import Measurements, wrap_angle
 from .kinetostatics import KinetostaticModel
+from .report import summary_stat
 from .robot import Robot
 from .sensors import load_cell_reading
 from .solvers import cold_start, NewtonSolver
@@ -53,16 +54,6 @@ def unidentifiable_combinations(S: np.ndarray, prior_std: np.ndarray, names: Seq
     return out
 
 
-def _stats(v, rms=False):
-    v = np.abs(v[np.isfinite(v)])
-    if v.size == 0:
-        return None
-    out = {'mean': float(v.mean()), 'max': float(v.max())}
-    if rms:
-        out['rms'] = float(np.sqrt(np.mean(v * v)))
-    return out
-
-
 @dataclass
 class FKErrors:
     """FK with one robot over a recording, against the tracker (and load cells)."""
@@ -80,11 +71,11 @@ class FKErrors:
         return {
             'samples': int(len(self.position_error)),
             'fk_failures': int(self.failures),
-            'position_error_mm': _stats(1e3 * self.position_error, rms=True),
-            'orientation_error_deg': {ax: _stats(ori[:, j]) for j, ax in
+            'position_error_mm': summary_stat(1e3 * self.position_error, rms=True),
+            'orientation_error_deg': {ax: summary_stat(ori[:, j]) for j, ax in
                                       enumerate(('roll', 'pitch', 'yaw'))},
             'tension_error_N': (None if self.tension_error is None
-                                else _stats(self.tension_error)),
+                                else summary_stat(self.tension_error)),
         }
 
 

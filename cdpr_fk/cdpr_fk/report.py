@@ -95,8 +95,6 @@ def summary_stat(values, rms: bool = False) -> dict | None:
     return out
 
 
-_stat = summary_stat
-
 
 def compute_summary(s: Samples, unmatched_fk: int = 0, unmatched_ground_truth: int = 0,
                     load_cells_seen: bool | None = None, extra: dict | None = None) -> dict:
@@ -113,26 +111,26 @@ def compute_summary(s: Samples, unmatched_fk: int = 0, unmatched_ground_truth: i
         'samples': s.n,
         'unmatched_fk': int(unmatched_fk),
         'unmatched_ground_truth': int(unmatched_ground_truth),
-        'position_error_mm': _stat(e.position_norm_mm, rms=True) if s.n else None,
+        'position_error_mm': summary_stat(e.position_norm_mm, rms=True) if s.n else None,
         'orientation_error_deg': {
-            ax: _stat(e.orientation_deg[:, i]) for i, ax in enumerate(AXES)} if s.n else None,
+            ax: summary_stat(e.orientation_deg[:, i]) for i, ax in enumerate(AXES)} if s.n else None,
     }
     has_truth_tension = bool(np.isfinite(s.true_tensions).any())
     if load_cells_seen is False or not has_truth_tension:
         summary['tension_error_N'] = None
     else:
-        summary['tension_error_N'] = _stat(e.tension_N) or None
+        summary['tension_error_N'] = summary_stat(e.tension_N) or None
     summary['position_error_axes_mm'] = {
-        ax: _stat(e.position_mm[:, i]) for i, ax in enumerate('xyz')} if s.n else None
+        ax: summary_stat(e.position_mm[:, i]) for i, ax in enumerate('xyz')} if s.n else None
     summary['tension_error_per_cable_N'] = (
         None if summary['tension_error_N'] is None else
-        {name: _stat(e.tension_N[:, j]) for j, name in enumerate(s.cable_names)})
+        {name: summary_stat(e.tension_N[:, j]) for j, name in enumerate(s.cable_names)})
     summary['tension_samples'] = int(np.isfinite(e.tension_N).all(axis=1).sum()) \
         if s.cable_names else 0
-    length = _stat(e.length_mm)
+    length = summary_stat(e.length_mm)
     summary['cable_length_error_mm'] = None if length is None else {
         **length,
-        'per_cable': {name: _stat(e.length_mm[:, j]) for j, name in enumerate(s.cable_names)}}
+        'per_cable': {name: summary_stat(e.length_mm[:, j]) for j, name in enumerate(s.cable_names)}}
     if s.n:
         summary['time_span_s'] = [float(s.stamps.min()), float(s.stamps.max())]
     if extra:
