@@ -470,3 +470,11 @@ def load_length_history(path, cable_names) -> tuple[np.ndarray, np.ndarray]:
         raise LengthHistoryError(f'{path}: cable {cable_names[k]}: lengths must be finite '
                                  'and > 0 m')
     return times, lengths
+
+
+def warm_up(robot=None) -> None:
+    """Compile (or load from numba's cache) the simulator's kernels (a 2 ms run)."""
+    from .dynamics import warm_up_state
+    model, pose, lengths = warm_up_state(robot)
+    simulate(model, LengthInput.from_samples([0.0, 0.01, 0.02], np.tile(lengths, (3, 1))),
+             np.concatenate([pose, np.zeros(6)]), 0.002)

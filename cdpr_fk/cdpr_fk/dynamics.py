@@ -274,21 +274,28 @@ def _vector(value, size: int) -> np.ndarray:
     return out
 
 
-def warm_up(robot: Robot | None = None) -> None:
-    """
-    Compile (or load from numba's cache) the rigid-body, IMU and simulator kernels.
-
-    :func:`cdpr_fk.solvers.warm_up` (``make kernels``, ``cdpr_fk_warmup``)
-    calls it, so that every cached kernel module is fresh after an install.
-    """
-    from .dynamic_simulation import LengthInput, simulate
+def warm_up_state(robot: Robot | None = None):
+    """(model, pose (6,), lengths (m,)) of a taut pose under the exits, to compile kernels on."""
     from .robot import load_robot, packaged_robot_path
-    from .sensors import imu_reading
     if robot is None:
         robot = load_robot(packaged_robot_path('craft_like_4c_dynamic'))
     model = RigidBodyModel(robot)
     pose = np.concatenate([model.params[:-1, :2].mean(axis=0), [1.0, 0.0, 0.0, 0.0]])
-    lengths = model.kinetostatics.elongated_lengths(pose) * 0.999
+    return model, pose, model.kinetostatics.elongated_lengths(pose) * 0.999
+
+
+def warm_up(robot: Robot | None = None) -> None:
+    """
+    Compile (or load from numba's cache) the rigid-body and IMU kernels.
+
+    :func:`cdpr_fk.solvers.warm_up` (``make kernels``, ``cdpr_fk_warmup``)
+    calls it, with the simulator's (:func:`cdpr_fk.dynamic_simulation.warm_up`),
+    so that every cached kernel module is fresh after an install; the
+    rigid_body estimator calls it at configure (no simulator kernels).
+    """
+    from .sensors import imu_reading
+    model, pose, lengths = warm_up_state(robot)
+    robot = model.robot
     state = np.concatenate([pose, np.full(6, 0.01)])
     model.state_derivative(state, lengths, jacobian=True)
     model.state_derivative(state, lengths)
@@ -297,5 +304,3 @@ def warm_up(robot: Robot | None = None) -> None:
     if robot.imu is not None:
         for jacobian in (True, False):
             imu_reading(pose, state[6:], np.zeros(6), robot.imu, robot.gravity, jacobian)
-    simulate(model, LengthInput.from_samples([0.0, 0.01, 0.02], np.tile(lengths, (3, 1))),
-             np.concatenate([pose, np.zeros(6)]), 0.002)

@@ -142,6 +142,8 @@ def warm_up(model: KinetostaticModel | None = None) -> float:
     from .fusion import warm_up as fusion_warm_up     # fk_node's fused static solve
     fusion_warm_up(model)
     dynamics.warm_up()
+    from .dynamic_simulation import warm_up as simulator_warm_up     # cdpr_sim --dynamics
+    simulator_warm_up()
     from .rigid_body_estimator import warm_up_kernels     # the rigid_body estimator's filter
     warm_up_kernels()
     return time.perf_counter() - started
