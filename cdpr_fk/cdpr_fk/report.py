@@ -95,7 +95,6 @@ def summary_stat(values, rms: bool = False) -> dict | None:
     return out
 
 
-
 def compute_summary(s: Samples, unmatched_fk: int = 0, unmatched_ground_truth: int = 0,
                     load_cells_seen: bool | None = None, extra: dict | None = None) -> dict:
     """
@@ -113,7 +112,8 @@ def compute_summary(s: Samples, unmatched_fk: int = 0, unmatched_ground_truth: i
         'unmatched_ground_truth': int(unmatched_ground_truth),
         'position_error_mm': summary_stat(e.position_norm_mm, rms=True) if s.n else None,
         'orientation_error_deg': {
-            ax: summary_stat(e.orientation_deg[:, i]) for i, ax in enumerate(AXES)} if s.n else None,
+            ax: summary_stat(e.orientation_deg[:, i])
+            for i, ax in enumerate(AXES)} if s.n else None,
     }
     has_truth_tension = bool(np.isfinite(s.true_tensions).any())
     if load_cells_seen is False or not has_truth_tension:
@@ -130,7 +130,8 @@ def compute_summary(s: Samples, unmatched_fk: int = 0, unmatched_ground_truth: i
     length = summary_stat(e.length_mm)
     summary['cable_length_error_mm'] = None if length is None else {
         **length,
-        'per_cable': {name: summary_stat(e.length_mm[:, j]) for j, name in enumerate(s.cable_names)}}
+        'per_cable': {name: summary_stat(e.length_mm[:, j])
+                      for j, name in enumerate(s.cable_names)}}
     if s.n:
         summary['time_span_s'] = [float(s.stamps.min()), float(s.stamps.max())]
     if extra:
